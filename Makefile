@@ -1,0 +1,44 @@
+# a2s: `make demo` and `make test` set everything up themselves (.venv, packages, libusb).
+PYTHON ?= python3.11
+VENV   := .venv
+BIN    := $(VENV)/bin
+DEMO   ?= demo-output
+STAMP  := $(VENV)/.installed
+
+.PHONY: demo test bench clean-demo system-deps
+
+# Open3D needs the system library libusb-1.0: install it when we can (root + apt), else say what to do.
+system-deps:
+	@if ! ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; then \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	    echo "installing libusb-1.0-0 (needed by Open3D)"; \
+	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libusb-1.0-0 >/dev/null; \
+	  else \
+	    echo "error: Open3D needs the system library libusb-1.0. Install it, e.g. 'sudo apt-get install libusb-1.0-0'"; \
+	    echo "       (Debian/Ubuntu), 'sudo dnf install libusbx' (Fedora) or 'brew install libusb' (macOS), then rerun."; \
+	    exit 1; \
+	  fi; \
+	fi
+
+$(STAMP): pyproject.toml
+	@command -v $(PYTHON) >/dev/null || { echo "error: $(PYTHON) not found; a2s needs Python 3.11 (make PYTHON=/path/to/python3.11)"; exit 1; }
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+	$(BIN)/pip install -q -e '.[test]'
+	@touch $(STAMP)
+
+test: system-deps $(STAMP)
+	$(BIN)/python -m pytest -q
+
+demo: system-deps $(STAMP)
+	$(BIN)/a2s-synth --preset demo --out $(DEMO)/captures
+	$(BIN)/a2s-ingest $(DEMO)/captures/*/ --workspace $(DEMO)/workspace
+	$(BIN)/a2s-status --workspace $(DEMO)/workspace
+	@echo
+	@echo "demo results: $(DEMO)/workspace (catalog, frames, logs)  captures with ground truth: $(DEMO)/captures"
+
+bench: system-deps $(STAMP)
+	$(BIN)/python bench/bench_ingest.py
+
+clean-demo:
+	rm -rf $(DEMO)
