@@ -124,3 +124,34 @@ def status_main(argv=None):
     for e in status["last_errors"]:
         out.print(f"[red]run {e['id']} {e['stage']} {e['target'] or ''} {e['status']}:[/] {e['error']}",
                   highlight=False, soft_wrap=True)
+
+
+@run_command
+def view_main(argv=None):
+    p = argparse.ArgumentParser(
+        prog="a2s-view",
+        description="Open a rerun recording: the native viewer where there is a display, else the web viewer "
+                    "served on this machine (127.0.0.1 unless --bind says otherwise). With --workspace, first "
+                    "(re)write WS/recordings/captures.rrd: every ingested video's camera path and frames.",
+        epilog="examples:\n  a2s-view demo-output/workspace/recordings/captures.rrd\n"
+               "  a2s-view --workspace ws --no-open\n  a2s-view run.rrd --web --web-port 9090",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("recording", nargs="?", type=Path, help="a .rrd file")
+    p.add_argument("--workspace", "-w", type=Path, metavar="WS", help="record this workspace's captures first")
+    p.add_argument("--no-open", action="store_true", help="only write the recording and say where it is")
+    p.add_argument("--web", action="store_true", default=None, help="serve the web viewer even with a display")
+    p.add_argument("--bind", default="127.0.0.1", help="address the web viewer listens on (default 127.0.0.1)")
+    p.add_argument("--web-port", type=int, default=9090)
+    args = p.parse_args(argv)
+    setup_logging()
+    from a2s_slam import viz
+    recording = args.recording
+    if args.workspace is not None:
+        recording = viz.record_captures(Workspace(args.workspace), args.workspace / "recordings" / "captures.rrd")
+        out.print(f"rerun recording: {recording}", soft_wrap=True)
+    if recording is None:
+        raise A2SError("give a .rrd recording or --workspace WS")
+    if not recording.is_file():
+        raise A2SError(f"{recording}: no such recording")
+    if not args.no_open:
+        return viz.open_recording(recording, args.web, args.bind, args.web_port)

@@ -1,0 +1,79 @@
+"""Rerun recordings of a workspace, and opening them (native viewer, or web viewer on localhost)."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+
+from a2s_slam.capture.workspace import Workspace
+from a2s_slam.log import log, progress
+
+PALETTE = np.array([[230, 25, 75], [60, 180, 75], [0, 130, 200], [245, 130, 48], [145, 30, 180], [70, 240, 240],
+                    [240, 50, 230], [210, 245, 60], [0, 128, 128], [170, 110, 40]], dtype=np.uint8)
+
+
+def record_captures(ws: Workspace, out: Path, image_every: int = 5) -> Path:
+    """Each ingested video's camera path (device poses, else reference poses) with its frames on a
+    ``time`` timeline. Before registration every video is in its own frame: that is what this shows."""
+    rec = rr.RecordingStream("a2s", recording_id=f"captures-{ws.path.resolve()}")
+    rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+    with progress() as bar:
+        task = bar.add_task("recording captures", total=len(ws.videos()))
+        for k, name in enumerate(ws.videos()):
+            video = ws.video(name)
+            kind = "device" if np.isfinite(video.poses("device")).all(axis=(1, 2)).any() else "reference"
+            poses = video.poses(kind)
+            ok = np.isfinite(poses).all(axis=(1, 2))
+            color = PALETTE[k % len(PALETTE)]
+            base = f"world/{name}"
+            if ok.any():
+                rec.log(f"{base}/path", rr.LineStrips3D([poses[ok, :3, 3]], colors=[color]), static=True)
+                rec.log(f"{base}/about", rr.TextDocument(f"{kind} poses of {name}, in its own frame"), static=True)
+            for i in range(0, len(video), image_every):
+                frame = video.read(i)
+                rec.set_time("time", duration=frame.timestamp)
+                if ok[i]:
+                    T = poses[i]
+                    rec.log(f"{base}/camera", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
+                h, w = frame.depth.shape
+                rec.log(f"{base}/camera/depth", rr.Pinhole(image_from_camera=frame.K_depth, resolution=[w, h],
+                                                           camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=0.2))
+                rec.log(f"{base}/camera/depth", rr.DepthImage(frame.depth, meter=1.0))
+                rec.log(f"{base}/rgb", rr.Image(frame.rgb).compress(jpeg_quality=80))
+            bar.advance(task)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.tmp")
+    rec.save(str(tmp))
+    rec.flush()
+    rec.disconnect()
+    os.replace(tmp, out)
+    return out
+
+
+def has_display() -> bool:
+    return sys.platform == "darwin" or bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def view_command(recording: Path, web: bool, bind: str = "127.0.0.1", web_port: int = 9090,
+                 grpc_port: int = 9876) -> list[str]:
+    """The rerun command that shows ``recording``: the native viewer, or the web viewer served on ``bind``."""
+    exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
+    if not web:
+        return [exe, str(recording)]
+    return [exe, str(recording), "--serve-web", "--bind", bind, "--web-viewer-port", str(web_port),
+            "--port", str(grpc_port)]
+
+
+def open_recording(recording: Path, web: bool | None = None, bind: str = "127.0.0.1", web_port: int = 9090) -> int:
+    web = not has_display() if web is None else web
+    cmd = view_command(recording, web, bind, web_port)
+    if web:
+        log.info(f"serving the web viewer at http://{bind}:{web_port} (Ctrl-C stops it); from another machine: "
+                 f"ssh -L {web_port}:localhost:{web_port} -L 9876:localhost:9876 THIS_HOST")
+    return subprocess.call(cmd)
