@@ -1,0 +1,114 @@
+"""Per-video odometry: KISS-ICP on depth back-projected to points, or the phone's own poses.
+
+Steps for one video: points from each frame's depth -> track (KISS-ICP, or read the device
+poses) -> choose keyframes by motion and overlap -> one relative pose per pair of consecutive
+keyframes with its information from the ICP correspondences.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from kiss_icp.config import KISSConfig
+from kiss_icp.config.config import AdaptiveThresholdConfig, DataConfig, MappingConfig, RegistrationConfig
+from kiss_icp.kiss_icp import KissICP
+
+from a2s_slam.capture.workspace import StoredVideo
+from a2s_slam.config import StrictModel
+from a2s_slam.geometry import rotation_angle
+from a2s_slam.log import progress
+from a2s_slam.pointcloud import icp_information, overlap, points_from_depth, transform
+
+
+class OdometryConfig(StrictModel):
+    use_device_poses: bool = True  # phone (ARKit) poses as odometry where the capture has them
+    pixels_per_point: int = 4  # back-project every n-th pixel in each direction
+    min_range: float = 0.1  # m
+    max_range: float = 5.0  # m: indoor RGB-D, not LiDAR
+    voxel_size: float = 0.05  # m, KISS-ICP map voxel
+    max_points_per_voxel: int = 20
+    initial_threshold: float = 0.1  # m, KISS-ICP's first correspondence threshold (LiDAR default: 2 m)
+    min_motion: float = 0.01  # m, motion that updates KISS-ICP's adaptive threshold
+    max_iterations: int = 10  # ICP iterations per frame
+    keyframe_translation: float = 0.15  # m since the last keyframe
+    keyframe_rotation_deg: float = 10.0
+    keyframe_min_overlap: float = 0.7  # fraction of voxels shared with the last keyframe
+    point_sigma: float = 0.02  # m, std of one ICP residual, for the edge information
+    effective_points: float = 100.0  # correspondences treated as independent (neighbours' residuals correlate)
+
+
+@dataclass
+class OdometryEdge:
+    i: int  # keyframe index into the video's frames
+    j: int
+    T_ij: np.ndarray  # pose of frame j in frame i
+    information: np.ndarray  # 6x6, GTSAM Pose3 order
+    fitness: float  # fraction of points of j with a correspondence in i
+
+
+@dataclass
+class Odometry:
+    T_odom_cam: np.ndarray  # (N, 4, 4), the first frame at the identity
+    keyframes: np.ndarray  # (K,) frame indices
+    edges: list[OdometryEdge]
+    source: str  # "kiss-icp" or "device"
+    seconds: float
+
+
+def kiss_icp(config: OdometryConfig) -> KissICP:
+    return KissICP(KISSConfig(
+        data=DataConfig(max_range=config.max_range, min_range=config.min_range, deskew=False),
+        mapping=MappingConfig(voxel_size=config.voxel_size, max_points_per_voxel=config.max_points_per_voxel),
+        adaptive_threshold=AdaptiveThresholdConfig(initial_threshold=config.initial_threshold,
+                                                   min_motion_th=config.min_motion),
+        registration=RegistrationConfig(max_num_iterations=config.max_iterations, max_num_threads=1)))
+
+
+def frame_points(video: StoredVideo, k: int, config: OdometryConfig) -> np.ndarray:
+    frame = video.read(k)
+    return points_from_depth(frame.depth, frame.K_depth, config.pixels_per_point, config.min_range, config.max_range)
+
+
+def run_odometry(video: StoredVideo, config: OdometryConfig) -> Odometry:
+    t0 = time.time()
+    device = video.poses("device")
+    use_device = config.use_device_poses and np.isfinite(device).all()
+    tracker = None if use_device else kiss_icp(config)
+    poses, keyframes, edges, kf_points = [], [], [], None
+    with progress() as bar:
+        task = bar.add_task(f"odometry {video.name}", total=len(video))
+        for k in range(len(video)):
+            points = frame_points(video, k, config)
+            if use_device:  # phone poses, re-expressed relative to the first frame
+                T = np.linalg.inv(device[0]) @ device[k]
+            else:
+                tracker.register_frame(points, np.zeros(len(points)))
+                T = tracker.last_pose.copy()
+            poses.append(T)
+            if kf_points is None or _is_keyframe(poses[keyframes[-1]], T, kf_points, points, config):
+                if keyframes:
+                    edges.append(_edge(keyframes[-1], k, poses[keyframes[-1]], T, kf_points, points, config))
+                keyframes.append(k)
+                kf_points = points
+            bar.advance(task)
+    return Odometry(np.array(poses), np.array(keyframes, dtype=np.int64), edges,
+                    "device" if use_device else "kiss-icp", time.time() - t0)
+
+
+def _is_keyframe(T_kf: np.ndarray, T: np.ndarray, kf_points, points, config: OdometryConfig) -> bool:
+    """A new keyframe when the camera moved or turned enough, or sees too little of the last keyframe."""
+    T_kf_cam = np.linalg.inv(T_kf) @ T
+    if np.linalg.norm(T_kf_cam[:3, 3]) > config.keyframe_translation:
+        return True
+    if np.degrees(rotation_angle(T_kf_cam[:3, :3])) > config.keyframe_rotation_deg:
+        return True
+    return overlap(transform(T_kf_cam, points), kf_points, config.voxel_size) < config.keyframe_min_overlap
+
+
+def _edge(i, j, T_i, T_j, points_i, points_j, config: OdometryConfig) -> OdometryEdge:
+    T_ij = np.linalg.inv(T_i) @ T_j
+    info, fitness = icp_information(points_i, points_j, T_ij, 3 * config.voxel_size, config.point_sigma,
+                                    config.effective_points)
+    return OdometryEdge(i, j, T_ij, info, fitness)

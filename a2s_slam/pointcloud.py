@@ -1,0 +1,69 @@
+"""Depth maps to points, voxel overlap and ICP information matrices (numpy + Open3D)."""
+
+from __future__ import annotations
+
+import numpy as np
+import open3d as o3d
+
+
+def points_from_depth(depth: np.ndarray, K: np.ndarray, step: int = 1, min_range: float = 0.0,
+                      max_range: float = np.inf) -> np.ndarray:
+    """(N, 3) float64 points in the camera frame (OpenCV axes) from every ``step``-th valid pixel."""
+    v, u = np.mgrid[0:depth.shape[0]:step, 0:depth.shape[1]:step]
+    z = depth[v, u].astype(np.float64)
+    keep = (z > min_range) & (z < max_range)
+    z, u, v = z[keep], u[keep], v[keep]
+    return np.stack([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z], axis=1)
+
+
+def transform(T: np.ndarray, points: np.ndarray) -> np.ndarray:
+    return points @ T[:3, :3].T + T[:3, 3]
+
+
+def voxel_keys(points: np.ndarray, voxel: float) -> np.ndarray:
+    """One int64 per occupied voxel (unique, sorted); coordinates within ±2^20 voxels of the origin."""
+    ijk = np.floor(points / voxel).astype(np.int64) + (1 << 20)
+    return np.unique((ijk[:, 0] << 42) | (ijk[:, 1] << 21) | ijk[:, 2])
+
+
+def overlap(points_a: np.ndarray, points_b: np.ndarray, voxel: float) -> float:
+    """Fraction of the voxels occupied by ``points_a`` that ``points_b`` also occupies (same frame)."""
+    a = voxel_keys(points_a, voxel)
+    return float(np.isin(a, voxel_keys(points_b, voxel), assume_unique=True).mean()) if len(a) else 0.0
+
+
+def o3d_cloud(points: np.ndarray, normals_radius: float | None = None) -> o3d.geometry.PointCloud:
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    if normals_radius is not None:
+        cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=normals_radius, max_nn=30))
+    return cloud
+
+
+def adjoint(T: np.ndarray) -> np.ndarray:
+    """6x6 adjoint of an SE(3) transform in (rotation, translation) tangent order."""
+    R, t = T[:3, :3], T[:3, 3]
+    t_hat = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
+    A = np.zeros((6, 6))
+    A[:3, :3] = R
+    A[3:, 3:] = R
+    A[3:, :3] = t_hat @ R
+    return A
+
+
+def icp_information(points_i: np.ndarray, points_j: np.ndarray, T_ij: np.ndarray, max_distance: float,
+                    point_sigma: float, effective_points: float | None = None) -> tuple[np.ndarray, float]:
+    """Information (6x6, GTSAM Pose3 order, right perturbation of ``T_ij``) of the relative pose that maps
+    ``points_j`` onto ``points_i``, from Open3D's point-to-point correspondences, and the fitness.
+
+    Open3D perturbs the transform on the left (in frame i); a BetweenFactorPose3 on the right:
+    Λ_right = Ad(T_ij)ᵀ Λ_left Ad(T_ij). Each correspondence is a residual of std ``point_sigma``; with
+    ``effective_points`` the sum is rescaled to that many correspondences, since the residuals of
+    neighbouring points are far from independent and the raw sum would be wildly over-confident.
+    """
+    source, target = o3d_cloud(points_j), o3d_cloud(points_i)
+    info_left = o3d.pipelines.registration.get_information_matrix_from_point_clouds(source, target, max_distance, T_ij)
+    fit = o3d.pipelines.registration.evaluate_registration(source, target, max_distance, T_ij)
+    if effective_points is not None and len(fit.correspondence_set):
+        info_left = info_left * (effective_points / len(fit.correspondence_set))
+    A = adjoint(T_ij)
+    return A.T @ info_left @ A / point_sigma**2, float(fit.fitness)
