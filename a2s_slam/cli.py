@@ -127,6 +127,40 @@ def status_main(argv=None):
 
 
 @run_command
+def register_main(argv=None):
+    p = argparse.ArgumentParser(
+        prog="a2s-register",
+        description="Place every ingested video in one gravity-aligned scene frame defined by the walkthrough "
+                    "video: per-video odometry (KISS-ICP on depth, or the phone's poses), loop candidates from "
+                    "XFeat retrieval and proximity, verification (PnP + ICP), a GTSAM pose graph with GNC "
+                    "outlier rejection, floor at z = 0. Run it again after ingesting new videos: odometry, "
+                    "features and verified pairs already computed are reused. Videos that cannot be placed are "
+                    "reported as unregistered with the reason (docs/registration.md).",
+        epilog="examples:\n  a2s-register --workspace ws\n  a2s-register --workspace ws --walkthrough scan "
+               "--set loops.min_icp_fitness=0.6",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--workspace", "-w", type=Path, required=True, metavar="WS")
+    p.add_argument("--walkthrough", help="video that defines the scene frame (default: the first ingested)")
+    add_config_args(p, "register.yaml")
+    args = p.parse_args(argv)
+    setup_logging(args.verbose)
+    from a2s_slam.pipeline import RegisterConfig, register
+    config = load_config(RegisterConfig, args.config,
+                         args.overrides + ([f"walkthrough={args.walkthrough}"] if args.walkthrough else []))
+    ws = Workspace(args.workspace)
+    log_to_file(ws.path / "logs" / "a2s.log")
+    report = register(ws, config)
+    for name, v in report["videos"].items():
+        line = f"{name}: {v['state']}" + (f" ({v['reason']})" if v["reason"] else
+                                          f", {v['accepted_loops']} loops accepted, confidence {v['confidence']:.2f}")
+        out.print(line, soft_wrap=True, highlight=False)
+    e = report["edges"]
+    out.print(f"loops: {e['candidates']} candidates, {e['verified']} verified, {e['accepted_loops']} accepted, "
+              f"{e['rejected_loops']} rejected by the pose graph; {report['floor']['note']}", soft_wrap=True)
+    out.print(f"results: {ws.path / 'registration'} (report.json, poses/, graph.g2o)", soft_wrap=True)
+
+
+@run_command
 def view_main(argv=None):
     p = argparse.ArgumentParser(
         prog="a2s-view",

@@ -15,6 +15,7 @@ from kiss_icp.config import KISSConfig
 from kiss_icp.config.config import AdaptiveThresholdConfig, DataConfig, MappingConfig, RegistrationConfig
 from kiss_icp.kiss_icp import KissICP
 
+from a2s_slam.capture.frame import Frame
 from a2s_slam.capture.workspace import StoredVideo
 from a2s_slam.config import StrictModel
 from a2s_slam.geometry import rotation_angle
@@ -36,7 +37,8 @@ class OdometryConfig(StrictModel):
     keyframe_rotation_deg: float = 10.0
     keyframe_min_overlap: float = 0.7  # fraction of voxels shared with the last keyframe
     point_sigma: float = 0.02  # m, std of one ICP residual, for the edge information
-    effective_points: float = 100.0  # correspondences treated as independent (neighbours' residuals correlate)
+    effective_points: float = 3.0  # correspondences treated as independent: low, since odometry drifts more
+    # than one pair's ICP fit says (on 7-Scenes, 3 gave ATE 5.5 cm where 100 gave 10 cm)
 
 
 @dataclass
@@ -66,8 +68,8 @@ def kiss_icp(config: OdometryConfig) -> KissICP:
         registration=RegistrationConfig(max_num_iterations=config.max_iterations, max_num_threads=1)))
 
 
-def frame_points(video: StoredVideo, k: int, config: OdometryConfig) -> np.ndarray:
-    frame = video.read(k)
+def frame_points(frame: Frame, config: OdometryConfig) -> np.ndarray:
+    """Camera-frame points of a frame's depth, subsampled and range-limited as odometry uses them."""
     return points_from_depth(frame.depth, frame.K_depth, config.pixels_per_point, config.min_range, config.max_range)
 
 
@@ -80,7 +82,7 @@ def run_odometry(video: StoredVideo, config: OdometryConfig) -> Odometry:
     with progress() as bar:
         task = bar.add_task(f"odometry {video.name}", total=len(video))
         for k in range(len(video)):
-            points = frame_points(video, k, config)
+            points = frame_points(video.read(k), config)
             if use_device:  # phone poses, re-expressed relative to the first frame
                 T = np.linalg.inv(device[0]) @ device[k]
             else:

@@ -91,7 +91,7 @@ class Body:
     walk_speed: float
     run_speed: float
     stride: float  # metres per gait cycle at walking speed
-    pose_at: dict  # place name -> pose name at that place
+    pose_at: dict  # place name (or "observer") -> pose name while dwelling there
     heights: dict  # pose name -> root bone height (metres, filled in by make_body)
 
     @property
@@ -122,11 +122,11 @@ class Body:
 def make_body(kind: str) -> Body:
     if kind == "person":
         body = Body(kind, _biped_bones(), 1.0, 0.3, 1.0, 1.8, 1.3,
-                    {"bowl": "eat", "bed": "sit", "sofa": "sit", "window": "stand"}, {})
+                    {"bowl": "eat", "bed": "sit", "sofa": "sit", "window": "stand", "observer": "stand"}, {})
     else:
         s = {"cat": 1.0, "dog": 1.7}[kind]
         body = Body(kind, _quadruped_bones(), s, 0.24 * s, 0.45 * s, 1.4 * s, 0.35 * s,
-                    {"bowl": "eat", "bed": "lie", "sofa": "sit", "window": "sit"}, {})
+                    {"bowl": "eat", "bed": "lie", "sofa": "sit", "window": "sit", "observer": "sit"}, {})
     assert len(body.bones) == N_BONES
     for name in POSES:  # root height: the lowest ellipsoid point touches the floor
         state = PoseState(**{name: 1.0} if name != "stand" else {})

@@ -99,10 +99,12 @@ def base_layout() -> list[Furniture]:
         Furniture("bowl", 6.35, 0.45, 0.0, (Part("cylinder", (0, 0, 0.035), (0.1, 0.1, 0.035),
                                                  (0.8, 0.2, 0.15), "noise", 30.0),),
                   spot=(-0.45, 0.05)),
-        Furniture("window", 1.6, 0.0, 0.0, (Part("box", (0, 0, 1.45), (0.6, 0.02, 0.5), (0.75, 0.85, 1.0), "sky", 2.0),),
+        Furniture("window", 1.6, 0.0, 0.0,
+                  (Part("box", (0, 0, 1.45), (0.6, 0.02, 0.5), (0.75, 0.85, 1.0), "sky", 2.0),),
                   obstacle=False, spot=(0.0, 0.55)),
-        Furniture("plant", 0.35, 5.15, 0.0, (Part("cylinder", (0, 0, 0.2), (0.17, 0.17, 0.2), (0.6, 0.3, 0.2), "noise", 15.0),
-                                             Part("ellipsoid", (0, 0, 0.75), (0.3, 0.3, 0.4), (0.2, 0.5, 0.15), "noise", 25.0))),
+        Furniture("plant", 0.35, 5.15, 0.0,
+                  (Part("cylinder", (0, 0, 0.2), (0.17, 0.17, 0.2), (0.6, 0.3, 0.2), "noise", 15.0),
+                   Part("ellipsoid", (0, 0, 0.75), (0.3, 0.3, 0.4), (0.2, 0.5, 0.15), "noise", 25.0))),
         Furniture("rug", 3.5, 2.3, 0.0, (_box((0, 0, 0.003), (1.2, 0.95, 0.003), (0.6, 0.2, 0.25), "checker", 5.0),),
                   obstacle=False),
         Furniture("poster_n", 1.9, 5.59, np.pi / 2, _poster((0.8, 0.6, 0.3)), obstacle=False),
@@ -191,8 +193,8 @@ def occupancy_grid(layout: list[Furniture], cell: float = 0.05) -> Grid:
 
 def inflate(grid: Grid, radius: float) -> np.ndarray:
     """Free cells for a disc of ``radius`` centred anywhere in the cell (or on a segment sampled at
-    half a cell), i.e. cells farther than radius + one cell from every occupied square."""
-    reach = radius + grid.cell
+    half a cell), i.e. cells whose centre is farther than radius + 1.5 cells from every occupied square."""
+    reach = radius + 1.5 * grid.cell
     k = int(np.ceil(reach / grid.cell)) + 1
     blocked = grid.occupied.copy()
     ny, nx = blocked.shape
@@ -236,7 +238,7 @@ def day_layout(base: list[Furniture], day: int, rng: np.random.Generator, tries:
 
 
 def _fits(layout: list[Furniture], i: int) -> bool:
-    """Object i lies inside the room, one cell clear of the walls and of every other obstacle."""
+    """Object i lies inside the room, 1.5 cells clear of the walls and of every other obstacle."""
     mine = occupancy_grid([layout[i]]).occupied
     walls = occupancy_grid([])
     others = occupancy_grid([f for j, f in enumerate(layout) if j != i])

@@ -1,0 +1,460 @@
+"""The GTSAM pose graph: build it, insert values, optimise, read results.
+
+Every factor is native (``BetweenFactorPose3``, ``PriorFactorPose3`` with Gaussian or robust noise
+models); refinement that needs custom residuals (ICP, featuremetric) happens outside and comes in as
+a relative pose with its information matrix. Keys are plain ints.
+
+    graph = PoseGraph()
+    graph.add_pose(0, T_world_0); graph.add_pose(1, T_world_1)
+    graph.add_edge(Edge(0, 1, T_01, info, kind="odometry", robust=False))
+    graph.anchor(0)
+    result = graph.optimize()          # LM with robust loops, then GNC-TLS; odometry are known inliers
+    result.poses[1], result.rejected   # optimised T_world_cam; robust edges/priors GNC switched off
+
+Information matrices are 6x6 in GTSAM's Pose3 tangent order (rotation, then translation); g2o files
+order translation first and are converted in ``to_g2o`` / ``from_g2o`` only. See docs/graph.md.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import gtsam
+import numpy as np
+
+from a2s_slam.config import StrictModel
+from a2s_slam.geometry import pose_from_quat_trans, rot_to_quat, rotation_angle
+from a2s_slam.log import log
+
+
+class GraphConfig(StrictModel):
+    """How the pose graph is optimised (defaults are what the benchmarks ran with)."""
+
+    gnc: bool = True  # run GNC after the robust LM (False: robust LM only)
+    loss: Literal["tls", "gm"] = "tls"  # GNC surrogate: truncated least squares or Geman-McClure
+    # An edge is an inlier when its squared Mahalanobis error is below the chi-square quantile of
+    # 6 DoF at this probability (0.99 -> 16.81, i.e. GTSAM error 0.5 * 16.81 = 8.4).
+    inlier_chi2_prob: float = 0.99
+    robust_kernel: Literal["huber", "cauchy"] = "cauchy"  # kernel on robust edges in the first LM
+    robust_k: float = 4.1  # kernel width on the Mahalanobis norm (sqrt of chi2_6(0.99) = 4.1)
+    reject_weight: float = 0.5  # robust edges whose final GNC weight is below this are rejected
+    max_iterations: int = 100  # LM iterations (each solve, including each GNC inner solve)
+    gnc_max_iterations: int = 100  # GNC outer iterations
+    relative_error_tol: float = 1e-5  # LM stops when the cost decreases by less than this fraction
+    anchor_sigma: float = 1e-6  # std dev (rad, m) of the gauge prior that anchor() adds
+
+
+@dataclass
+class Edge:
+    """One relative-pose measurement: the pose of j in i's frame, inv(T_world_i) @ T_world_j."""
+
+    i: int
+    j: int
+    T_ij: np.ndarray  # 4x4
+    information: np.ndarray  # 6x6, GTSAM Pose3 tangent order (rotation 3, then translation 3)
+    kind: str = "loop"  # free text: "odometry", "loop", "icp", "featuremetric", ...
+    robust: bool = True  # True: robust kernel and GNC candidate; False: known inlier
+
+
+@dataclass
+class Prior:
+    """An absolute pose measurement of one key (the localizer's, or the gauge anchor)."""
+
+    key: int
+    T_world: np.ndarray
+    information: np.ndarray  # 6x6, rotation first
+    kind: str = "localizer"
+    robust: bool = True
+
+
+@dataclass
+class GraphResult:
+    poses: dict[int, np.ndarray]  # key -> optimised T_world_cam
+    inlier: dict[int, bool]  # id -> accepted, for robust edges and robust priors
+    weights: dict[int, float]  # id -> final weight (GNC weight, or the kernel's weight without GNC)
+    residuals: dict[int, tuple[float, float]]  # id -> (rotation error rad, translation error m)
+    cost_initial: float  # least-squares cost of every edge and prior at the initial values
+    cost_final: float  # least-squares cost of the accepted edges and priors at the solution
+    iterations: int  # LM iterations of the first solve (GNC runs its own inner solves)
+    seconds: float
+    components: list[set[int]] = field(default_factory=list)  # connected over accepted edges
+    gauge_keys: list[int] = field(default_factory=list)  # keys held at their initial pose (no anchor)
+
+    @property
+    def rejected(self) -> list[int]:
+        return sorted(k for k, ok in self.inlier.items() if not ok)
+
+
+def chi2_quantile(p: float, dof: int = 6) -> float:
+    """x with P(chi2_dof <= x) = p, for even dof (closed-form CDF, then bisection)."""
+    assert dof % 2 == 0, "only even degrees of freedom"
+
+    def cdf(x):
+        h = x / 2
+        return 1.0 - math.exp(-h) * sum(h**k / math.factorial(k) for k in range(dof // 2))
+
+    lo, hi = 0.0, 10.0 * dof + 100.0
+    for _ in range(200):
+        mid = (lo + hi) / 2
+        lo, hi = (mid, hi) if cdf(mid) < p else (lo, mid)
+    return (lo + hi) / 2
+
+
+def _pose3(T: np.ndarray) -> gtsam.Pose3:
+    return gtsam.Pose3(np.asarray(T, dtype=np.float64))
+
+
+def _error_rt(E: np.ndarray) -> tuple[float, float]:
+    return rotation_angle(E[:3, :3]), float(np.linalg.norm(E[:3, 3]))
+
+
+class PoseGraph:
+    """Poses (int keys), relative-pose edges and absolute priors; ids are shared by edges and priors."""
+
+    def __init__(self, config: GraphConfig | None = None):
+        self.config = config or GraphConfig()
+        self.initial: dict[int, np.ndarray] = {}
+        self.edges: dict[int, Edge] = {}
+        self.priors: dict[int, Prior] = {}
+        self._next_id = 0
+        self._isam: gtsam.ISAM2 | None = None
+        self._isam_done: set[int] = set()  # ids already handed to iSAM2
+        self._isam_keys: set[int] = set()
+
+    # ---- building -------------------------------------------------------------------------------
+    def add_pose(self, key: int, T_world_init: np.ndarray) -> None:
+        self.initial[int(key)] = np.asarray(T_world_init, dtype=np.float64).copy()
+
+    def add_edge(self, edge: Edge) -> int:
+        for k in (edge.i, edge.j):
+            if k not in self.initial:
+                raise KeyError(f"edge {edge.i}->{edge.j}: pose {k} was not added (add_pose first)")
+        return self._add(self.edges, edge)
+
+    def add_prior(self, key: int, T_world: np.ndarray, information: np.ndarray,
+                  robust: bool = True, kind: str = "localizer") -> int:
+        """An absolute pose measurement (the localizer's): robust ones are GNC candidates."""
+        if key not in self.initial:
+            raise KeyError(f"prior on pose {key}, which was not added (add_pose first)")
+        return self._add(self.priors, Prior(int(key), np.asarray(T_world, float), np.asarray(information, float),
+                                            kind, robust))
+
+    def anchor(self, key: int, T_world: np.ndarray | None = None) -> int:
+        """Fix the gauge: a stiff, non-robust prior holding ``key`` at ``T_world`` (default: its initial pose)."""
+        T = self.initial[key] if T_world is None else T_world
+        info = np.eye(6) / self.config.anchor_sigma**2
+        return self.add_prior(key, T, info, robust=False, kind="anchor")
+
+    def _add(self, table: dict, item) -> int:
+        i = self._next_id
+        self._next_id += 1
+        table[i] = item
+        return i
+
+    # ---- factors --------------------------------------------------------------------------------
+    def _noise(self, information: np.ndarray, robust: bool):
+        gaussian = gtsam.noiseModel.Gaussian.Information(information)
+        if not robust:
+            return gaussian
+        c = self.config
+        kernel = (gtsam.noiseModel.mEstimator.Huber if c.robust_kernel == "huber" else
+                  gtsam.noiseModel.mEstimator.Cauchy).Create(c.robust_k)
+        return gtsam.noiseModel.Robust.Create(kernel, gaussian)
+
+    def _factor(self, id_: int, robust_kernels: bool):
+        if id_ in self.edges:
+            e = self.edges[id_]
+            return gtsam.BetweenFactorPose3(e.i, e.j, _pose3(e.T_ij), self._noise(e.information, robust_kernels and e.robust))
+        p = self.priors[id_]
+        return gtsam.PriorFactorPose3(p.key, _pose3(p.T_world), self._noise(p.information, robust_kernels and p.robust))
+
+    def _is_robust(self, id_: int) -> bool:
+        return (self.edges[id_] if id_ in self.edges else self.priors[id_]).robust
+
+    def _gauge_priors(self) -> list[int]:
+        """The smallest key of every component (over all edges) that no prior holds."""
+        held = {p.key for p in self.priors.values()}
+        return [min(c) for c in _components(self.initial, self.edges.values()) if not c & held]
+
+    def _build(self, robust_kernels: bool) -> tuple[gtsam.NonlinearFactorGraph, list[int], list[int]]:
+        """Graph of every edge and prior (factor index -> id), plus gauge priors for unanchored components."""
+        graph = gtsam.NonlinearFactorGraph()
+        ids = sorted(self.edges) + sorted(self.priors)
+        for i in ids:
+            graph.add(self._factor(i, robust_kernels))
+        gauge = self._gauge_priors()
+        sigma = gtsam.noiseModel.Isotropic.Sigma(6, self.config.anchor_sigma)
+        for k in gauge:
+            graph.add(gtsam.PriorFactorPose3(k, _pose3(self.initial[k]), sigma))
+        return graph, ids, gauge
+
+    def _values(self, poses: dict[int, np.ndarray]) -> gtsam.Values:
+        values = gtsam.Values()
+        for k, T in poses.items():
+            values.insert(k, _pose3(T))
+        return values
+
+    def _lm_params(self) -> gtsam.LevenbergMarquardtParams:
+        params = gtsam.LevenbergMarquardtParams()
+        params.setMaxIterations(self.config.max_iterations)
+        params.setRelativeErrorTol(self.config.relative_error_tol)
+        return params
+
+    # ---- optimisation ---------------------------------------------------------------------------
+    def optimize(self, gnc: bool | None = None, initial: dict[int, np.ndarray] | None = None) -> GraphResult:
+        """Robust LM (odometry Gaussian, robust edges under the kernel), then GNC on its result.
+
+        ``initial`` warm-starts from earlier poses (e.g. the previous session's result); keys it
+        lacks start from ``add_pose``. Components no prior holds keep their smallest key fixed.
+        """
+        t0 = time.perf_counter()
+        c = self.config
+        gnc = c.gnc if gnc is None else gnc
+        start = {**self.initial, **{k: v for k, v in (initial or {}).items() if k in self.initial}}
+        values = self._values(start)
+        graph, ids, gauge = self._build(robust_kernels=True)
+        lm = gtsam.LevenbergMarquardtOptimizer(graph, values, self._lm_params())
+        estimate = lm.optimize()
+        iterations = lm.iterations()
+        robust_idx = [n for n, i in enumerate(ids) if self._is_robust(i)]
+        if gnc and robust_idx:
+            estimate, w = self._gnc(graph, ids, estimate)
+            weights = {ids[n]: float(w[n]) for n in robust_idx}
+            inlier = {i: weights[i] >= c.reject_weight for i in weights}
+        else:
+            d2 = {ids[n]: 2.0 * self._factor(ids[n], False).error(estimate) for n in robust_idx}
+            weights = {i: float(graph.at(n).noiseModel().robust().weight(math.sqrt(d2[i])))
+                       for n, i in zip(robust_idx, d2)}
+            inlier = {i: d2[i] <= chi2_quantile(c.inlier_chi2_prob) for i in d2}
+        poses = {k: estimate.atPose3(k).matrix() for k in self.initial}
+        accepted = [i for i in ids if inlier.get(i, True)]
+        result = GraphResult(
+            poses=poses, inlier=inlier, weights=weights, residuals=self.residuals(poses),
+            cost_initial=self.cost(start), cost_final=self.cost(poses, accepted), iterations=iterations,
+            seconds=time.perf_counter() - t0,
+            components=_components(self.initial, [self.edges[i] for i in accepted if i in self.edges]),
+            gauge_keys=gauge)
+        if result.rejected:
+            log.info("pose graph: %d of %d robust edges/priors rejected", len(result.rejected), len(inlier))
+        if len(result.components) > 1:
+            log.warning("pose graph: %d disconnected components (sizes %s)", len(result.components),
+                        sorted((len(s) for s in result.components), reverse=True))
+        return result
+
+    def _gnc(self, graph, ids: list[int], start: gtsam.Values) -> tuple[gtsam.Values, np.ndarray]:
+        """GNC (TLS or GM) from ``start``; non-robust factors and gauge priors are known inliers."""
+        c = self.config
+        params = gtsam.GncLMParams(self._lm_params())
+        params.setLossType(gtsam.GncLossType.TLS if c.loss == "tls" else gtsam.GncLossType.GM)
+        params.setMaxIterations(c.gnc_max_iterations)
+        known = [n for n in range(graph.size()) if n >= len(ids) or not self._is_robust(ids[n])]
+        params.setKnownInliers(known)
+        gnc = gtsam.GncLMOptimizer(graph, start, params)
+        # GNC's inlier threshold is on GTSAM's error 0.5 * d^2, so 0.5 * chi2_6(p).
+        gnc.setInlierCostThresholdsAtProbability(c.inlier_chi2_prob)
+        estimate = gnc.optimize()
+        return estimate, np.asarray(gnc.getWeights())
+
+    def update(self) -> GraphResult:
+        """Incremental path (iSAM2): add the edges, priors and poses new since the last call.
+
+        Robust edges keep their kernel (Cauchy/Huber) but there is no GNC here: this is the fast
+        path while videos arrive; run ``optimize()`` at the end of a session to reject false loops.
+        The first call anchors every unanchored component, as ``optimize`` does.
+        """
+        t0 = time.perf_counter()
+        if self._isam is None:
+            params = gtsam.ISAM2Params()
+            params.setRelinearizeThreshold(1e-3)
+            params.relinearizeSkip = 1
+            self._isam = gtsam.ISAM2(params)
+        new_ids = [i for i in sorted(self.edges) + sorted(self.priors) if i not in self._isam_done]
+        graph = gtsam.NonlinearFactorGraph()
+        for i in new_ids:
+            graph.add(self._factor(i, robust_kernels=True))
+        held = {p.key for p in self.priors.values()} | self._isam_keys
+        sigma = gtsam.noiseModel.Isotropic.Sigma(6, self.config.anchor_sigma)
+        gauge = [min(c) for c in _components(self.initial, self.edges.values()) if not c & held]
+        for k in gauge:
+            graph.add(gtsam.PriorFactorPose3(k, _pose3(self.initial[k]), sigma))
+        new_keys = [k for k in self.initial if k not in self._isam_keys]
+        self._isam.update(graph, self._values({k: self.initial[k] for k in new_keys}))
+        # Extra relinearisation steps until the estimate settles, so the result matches batch LM.
+        prev = None
+        for it in range(self.config.max_iterations):
+            cost = self._isam.calculateEstimate()
+            err = self._isam.getFactorsUnsafe().error(cost)
+            if prev is not None and abs(prev - err) <= self.config.relative_error_tol * max(prev, 1e-12):
+                break
+            prev = err
+            self._isam.update()
+        self._isam_done.update(new_ids)
+        self._isam_keys.update(new_keys)
+        estimate = self._isam.calculateEstimate()
+        poses = {k: estimate.atPose3(k).matrix() for k in self.initial}
+        robust = [i for i in self._isam_done if self._is_robust(i)]
+        d2 = {i: 2.0 * self._factor(i, False).error(estimate) for i in robust}
+        inlier = {i: d2[i] <= chi2_quantile(self.config.inlier_chi2_prob) for i in robust}
+        return GraphResult(poses=poses, inlier=inlier, weights={i: float(inlier[i]) for i in robust},
+                           residuals=self.residuals(poses), cost_initial=float("nan"),
+                           cost_final=self.cost(poses, [i for i in self._isam_done if inlier.get(i, True)]),
+                           iterations=it + 1, seconds=time.perf_counter() - t0,
+                           components=_components(self.initial, [self.edges[i] for i in self._isam_done
+                                                                 if i in self.edges and inlier.get(i, True)]),
+                           gauge_keys=gauge)
+
+    # ---- reading results ------------------------------------------------------------------------
+    def cost(self, poses: dict[int, np.ndarray], ids: list[int] | None = None) -> float:
+        """Least-squares cost 0.5 * sum of squared Mahalanobis errors (GTSAM's error) of edges/priors ``ids``."""
+        ids = sorted(self.edges) + sorted(self.priors) if ids is None else ids
+        graph = gtsam.NonlinearFactorGraph()
+        for i in ids:
+            graph.add(self._factor(i, robust_kernels=False))
+        return float(graph.error(self._values(poses)))
+
+    def residuals(self, poses: dict[int, np.ndarray]) -> dict[int, tuple[float, float]]:
+        """id -> (rotation error rad, translation error m) of every edge and prior at ``poses``."""
+        out = {}
+        for i, e in self.edges.items():
+            out[i] = _error_rt(np.linalg.inv(e.T_ij) @ np.linalg.inv(poses[e.i]) @ poses[e.j])
+        for i, p in self.priors.items():
+            out[i] = _error_rt(np.linalg.inv(p.T_world) @ poses[p.key])
+        return out
+
+    def components(self, accepted: dict[int, bool] | None = None) -> list[set[int]]:
+        """Connected components of the poses over the edges (only accepted ones, given a result's ``inlier``)."""
+        edges = [e for i, e in self.edges.items() if accepted is None or accepted.get(i, True)]
+        return _components(self.initial, edges)
+
+    # ---- g2o ------------------------------------------------------------------------------------
+    def to_g2o(self) -> str:
+        """g2o text: VERTEX_SE3:QUAT, EDGE_SE3:QUAT and EDGE_SE3_PRIOR with full information.
+
+        g2o orders the information translation first, then rotation; a ``# a2s`` comment before
+        each edge keeps its kind and robust flag (g2o and gtsam.readG2o skip comments).
+        """
+        lines = ["PARAMS_SE3OFFSET 0 0 0 0 0 0 0 1"] if self.priors else []
+        for k in sorted(self.initial):
+            lines.append(f"VERTEX_SE3:QUAT {k} {_pose_text(self.initial[k])}")
+        for i in sorted(self.edges):
+            e = self.edges[i]
+            lines.append(f"# a2s kind={e.kind} robust={int(e.robust)}")
+            lines.append(f"EDGE_SE3:QUAT {e.i} {e.j} {_pose_text(e.T_ij)} {_info_text(e.information)}")
+        for i in sorted(self.priors):
+            p = self.priors[i]
+            lines.append(f"# a2s kind={p.kind} robust={int(p.robust)}")
+            lines.append(f"EDGE_SE3_PRIOR {p.key} 0 {_pose_text(p.T_world)} {_info_text(p.information)}")
+        return "\n".join(lines) + "\n"
+
+    def write_g2o(self, path: str | Path) -> None:
+        path = Path(path)
+        tmp = path.with_suffix(path.suffix + ".tmp")
+        tmp.write_text(self.to_g2o())
+        tmp.replace(path)
+
+    @classmethod
+    def from_g2o(cls, text_or_path: str | Path, config: GraphConfig | None = None) -> PoseGraph:
+        """Read g2o text (or a file). Without an ``# a2s`` tag, an edge j = i + 1 is odometry (known
+        inlier) and any other is a robust loop: the convention of the standard benchmarks."""
+        text = str(text_or_path)
+        if "\n" not in text and Path(text).exists():
+            text = Path(text).read_text()
+        graph = cls(config)
+        tag = None
+        for line in text.splitlines():
+            tok = line.split()
+            if not tok:
+                continue
+            if tok[0] == "#" and len(tok) >= 4 and tok[1] == "a2s":
+                kv = dict(t.split("=", 1) for t in tok[2:])
+                tag = (kv["kind"], kv["robust"] == "1")
+            elif tok[0] == "VERTEX_SE3:QUAT":
+                v = [float(x) for x in tok[2:9]]
+                graph.add_pose(int(tok[1]), pose_from_quat_trans(v[3:7], v[0:3]))
+            elif tok[0] == "EDGE_SE3:QUAT":
+                i, j = int(tok[1]), int(tok[2])
+                v = [float(x) for x in tok[3:31]]
+                kind, robust = tag or (("odometry", False) if j == i + 1 else ("loop", True))
+                graph.add_edge(Edge(i, j, pose_from_quat_trans(v[3:7], v[0:3]), info_from_g2o(v[7:28]), kind, robust))
+                tag = None
+            elif tok[0] == "EDGE_SE3_PRIOR":
+                v = [float(x) for x in tok[3:31]]
+                kind, robust = tag or ("localizer", True)
+                graph.add_prior(int(tok[1]), pose_from_quat_trans(v[3:7], v[0:3]), info_from_g2o(v[7:28]), robust, kind)
+                tag = None
+        return graph
+
+
+# ---- g2o information order: g2o (t, r) <-> GTSAM (r, t) -------------------------------------------
+_SWAP = np.r_[3:6, 0:3]  # index permutation between the two orders (its own inverse)
+_UPPER = np.triu_indices(6)  # row-major upper triangle, g2o's order of the 21 entries
+
+
+def info_from_g2o(upper21) -> np.ndarray:
+    """GTSAM-order 6x6 information from g2o's 21 upper-triangular entries (translation first)."""
+    m = np.zeros((6, 6))
+    m[_UPPER] = upper21
+    m = m + np.triu(m, 1).T
+    return m[np.ix_(_SWAP, _SWAP)]
+
+
+def info_to_g2o(information: np.ndarray) -> np.ndarray:
+    """g2o's 21 upper-triangular entries (translation first) of a GTSAM-order 6x6 information."""
+    return np.asarray(information)[np.ix_(_SWAP, _SWAP)][_UPPER]
+
+
+def _pose_text(T: np.ndarray) -> str:
+    return " ".join(f"{x:.17g}" for x in (*T[:3, 3], *rot_to_quat(T[:3, :3])))
+
+
+def _info_text(information: np.ndarray) -> str:
+    return " ".join(f"{x:.17g}" for x in info_to_g2o(information))
+
+
+def _components(keys, edges) -> list[set[int]]:
+    """Connected components (union-find) of ``keys`` over ``edges``, largest first."""
+    parent = {k: k for k in keys}
+
+    def root(k):
+        while parent[k] != k:
+            parent[k] = parent[parent[k]]
+            k = parent[k]
+        return k
+
+    for e in edges:
+        a, b = root(e.i), root(e.j)
+        if a != b:
+            parent[max(a, b)] = min(a, b)
+    groups: dict[int, set[int]] = {}
+    for k in keys:
+        groups.setdefault(root(k), set()).add(k)
+    return sorted(groups.values(), key=lambda s: (-len(s), min(s)))
+
+
+# ---- non-keyframes follow their keyframes ---------------------------------------------------------
+def attach_to_keyframes(frame_times, keyframe_times, rule: Literal["nearest", "preceding"] = "nearest") -> np.ndarray:
+    """Index (into ``keyframe_times``, sorted ascending) of the keyframe each frame follows."""
+    kf = np.asarray(keyframe_times, dtype=np.float64)
+    t = np.asarray(frame_times, dtype=np.float64)
+    after = np.clip(np.searchsorted(kf, t, side="right"), 1, len(kf))  # first keyframe later than t
+    before = after - 1
+    if rule == "preceding":
+        return before
+    nxt = np.minimum(after, len(kf) - 1)
+    return np.where(np.abs(kf[nxt] - t) < np.abs(t - kf[before]), nxt, before)
+
+
+def follow_keyframes(T_world_frames_old: np.ndarray, parents, T_world_kf_old: dict[int, np.ndarray],
+                     T_world_kf_new: dict[int, np.ndarray]) -> np.ndarray:
+    """Move each frame rigidly with its keyframe: T_new = T_new_kf @ inv(T_old_kf) @ T_old.
+
+    ``T_world_frames_old`` is (N, 4, 4) (the odometry poses), ``parents`` the N keyframe keys.
+    """
+    out = np.empty_like(np.asarray(T_world_frames_old, dtype=np.float64))
+    for n, (T, k) in enumerate(zip(T_world_frames_old, parents)):
+        out[n] = T_world_kf_new[k] @ np.linalg.inv(T_world_kf_old[k]) @ T
+    return out

@@ -1,0 +1,155 @@
+"""Loop closures: candidate keyframe pairs, and their geometric verification into ICP depth edges.
+
+Candidates come from image retrieval (global XFeat descriptors) and from spatial proximity under
+the current estimate. Verification: XFeat matches -> keypoints of frame a lifted to 3-D with its
+depth -> PnP RANSAC (poselib) against the 2-D keypoints of frame b -> point-to-plane ICP (Open3D)
+on the two depth clouds -> information from the ICP correspondences. Every threshold a pair fails
+is recorded as its reason.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import open3d as o3d
+import poselib
+
+from a2s_slam.config import StrictModel
+from a2s_slam.features import Features, match
+from a2s_slam.geometry import rotation_angle
+from a2s_slam.pointcloud import icp_information, o3d_cloud
+
+
+class LoopConfig(StrictModel):
+    retrieval_top_k: int = 5  # most similar keyframes proposed per keyframe
+    min_similarity: float = 0.8  # global descriptor cosine similarity
+    proximity_radius: float = 0.5  # m: keyframes this close under the current estimate are proposed too
+    proximity_angle_deg: float = 45.0  # ... if they also look the same way within this angle
+    min_frame_gap: int = 30  # within a video, pairs closer in time than this are left to odometry
+    min_cossim: float = 0.82  # descriptor similarity of a feature match (mutual nearest neighbours)
+    min_matches: int = 40
+    pnp_reprojection_px: float = 4.0
+    min_pnp_inliers: int = 30
+    icp_voxel: float = 0.03  # m, clouds downsampled for ICP
+    icp_max_distance: float = 0.06  # m
+    min_icp_fitness: float = 0.5  # fraction of b's points with a match in a after ICP
+    max_icp_rmse: float = 0.03  # m
+    max_icp_correction: float = 0.25  # m: ICP moving far from PnP means one of them is wrong
+    point_sigma: float = 0.02
+    effective_points: float = 100.0
+
+
+@dataclass
+class Keyframe:
+    key: int  # graph key
+    video: str
+    index: int  # frame index in the stored video
+    features: Features
+    points: np.ndarray  # (N, 3) camera-frame points from depth (subsampled)
+    K_rgb: np.ndarray
+    K_depth: np.ndarray
+    depth: np.ndarray = field(repr=False, default=None)
+
+
+@dataclass
+class Verification:
+    a: int  # keys
+    b: int
+    ok: bool
+    reason: str  # why it failed ("" when ok)
+    T_ab: np.ndarray | None = None  # pose of b in a
+    information: np.ndarray | None = None
+    stats: dict = field(default_factory=dict)
+
+
+def candidates(keyframes: list[Keyframe], T_world: dict[int, np.ndarray], config: LoopConfig,
+               new_keys: set[int] | None = None) -> list[tuple[int, int, str]]:
+    """Pairs (a, b, how) to verify: retrieval and proximity, across videos and far apart within one.
+    With ``new_keys``, only pairs with at least one new keyframe (an incremental session)."""
+    G = np.stack([k.features.global_descriptor for k in keyframes])
+    sim = G @ G.T
+    pairs = {}
+
+    def allowed(i, j):
+        a, b = keyframes[i], keyframes[j]
+        if new_keys is not None and a.key not in new_keys and b.key not in new_keys:
+            return False
+        return a.video != b.video or abs(a.index - b.index) >= config.min_frame_gap
+
+    for i in range(len(keyframes)):
+        order = [j for j in np.argsort(-sim[i]) if j != i and allowed(i, j) and sim[i, j] >= config.min_similarity]
+        for j in order[:config.retrieval_top_k]:
+            pairs.setdefault(tuple(sorted((i, j))), "retrieval")
+    placed = [i for i, k in enumerate(keyframes) if k.key in T_world]
+    for n, i in enumerate(placed):
+        for j in placed[n + 1:]:
+            if not allowed(i, j) or (i, j) in pairs:
+                continue
+            T_ij = np.linalg.inv(T_world[keyframes[i].key]) @ T_world[keyframes[j].key]
+            if (np.linalg.norm(T_ij[:3, 3]) < config.proximity_radius
+                    and np.degrees(rotation_angle(T_ij[:3, :3])) < config.proximity_angle_deg):
+                pairs[(i, j)] = "proximity"
+    return [(keyframes[i].key, keyframes[j].key, how) for (i, j), how in sorted(pairs.items())]
+
+
+def lift(keypoints_rgb: np.ndarray, depth: np.ndarray, K_rgb: np.ndarray, K_depth: np.ndarray):
+    """3-D points (camera frame) of RGB keypoints, reading depth at the corresponding depth pixel."""
+    rays = (keypoints_rgb - K_rgb[:2, 2]) / np.diag(K_rgb)[:2]
+    uv = np.round(rays * np.diag(K_depth)[:2] + K_depth[:2, 2]).astype(int)
+    inside = (uv[:, 0] >= 0) & (uv[:, 0] < depth.shape[1]) & (uv[:, 1] >= 0) & (uv[:, 1] < depth.shape[0])
+    z = np.zeros(len(uv))
+    z[inside] = depth[uv[inside, 1], uv[inside, 0]]
+    valid = z > 0
+    return np.column_stack([rays * z[:, None], z]), valid
+
+
+def verify(a: Keyframe, b: Keyframe, config: LoopConfig) -> Verification:
+    ia, ib = match(a.features, b.features, config.min_cossim)
+    stats = {"matches": int(len(ia))}
+    if len(ia) < config.min_matches:
+        return Verification(a.key, b.key, False, f"too few feature matches ({len(ia)} < {config.min_matches})",
+                            stats=stats)
+    X, valid = lift(a.features.keypoints[ia], a.depth, a.K_rgb, a.K_depth)
+    if valid.sum() < config.min_pnp_inliers:
+        return Verification(a.key, b.key, False, f"too few matches with depth ({valid.sum()} < "
+                            f"{config.min_pnp_inliers})", stats=stats)
+    fx, fy, cx, cy = b.K_rgb[0, 0], b.K_rgb[1, 1], b.K_rgb[0, 2], b.K_rgb[1, 2]
+    camera = {"model": "PINHOLE", "width": b.features.image_size[0], "height": b.features.image_size[1],
+              "params": [fx, fy, cx, cy]}
+    pose, info = poselib.estimate_absolute_pose(b.features.keypoints[ib][valid].astype(np.float64), X[valid],
+                                                camera, {"max_reproj_error": config.pnp_reprojection_px,
+                                                         "seed": 0})
+    stats["pnp_inliers"] = int(info["num_inliers"])
+    if info["num_inliers"] < config.min_pnp_inliers:
+        return Verification(a.key, b.key, False, f"too few PnP inliers ({info['num_inliers']} < "
+                            f"{config.min_pnp_inliers})", stats=stats)
+    T_b_a = np.eye(4)
+    T_b_a[:3, :3], T_b_a[:3, 3] = pose.R, pose.t
+    T_pnp = np.linalg.inv(T_b_a)  # pose of b in a
+    return _refine_icp(a, b, T_pnp, stats, config)
+
+
+def _refine_icp(a: Keyframe, b: Keyframe, T_init: np.ndarray, stats: dict, config: LoopConfig) -> Verification:
+    target = o3d_cloud(a.points).voxel_down_sample(config.icp_voxel)
+    source = o3d_cloud(b.points).voxel_down_sample(config.icp_voxel)
+    for cloud in (target, source):
+        cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3 * config.icp_voxel, max_nn=30))
+    result = o3d.pipelines.registration.registration_icp(
+        source, target, config.icp_max_distance, T_init,
+        o3d.pipelines.registration.TransformationEstimationPointToPlane(),
+        o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=30))
+    T_ab = np.asarray(result.transformation)
+    correction = float(np.linalg.norm((np.linalg.inv(T_init) @ T_ab)[:3, 3]))
+    stats.update(icp_fitness=float(result.fitness), icp_rmse=float(result.inlier_rmse), icp_correction=correction)
+    for bad, reason in ((result.fitness < config.min_icp_fitness, f"ICP fitness too low ({result.fitness:.2f} < "
+                         f"{config.min_icp_fitness})"),
+                        (result.inlier_rmse > config.max_icp_rmse, f"ICP rmse too high ({result.inlier_rmse:.3f} m > "
+                         f"{config.max_icp_rmse})"),
+                        (correction > config.max_icp_correction, f"ICP moved far from PnP ({correction:.2f} m > "
+                         f"{config.max_icp_correction})")):
+        if bad:
+            return Verification(a.key, b.key, False, reason, stats=stats)
+    info, _ = icp_information(np.asarray(target.points), np.asarray(source.points), T_ab, config.icp_max_distance,
+                              config.point_sigma, config.effective_points)
+    return Verification(a.key, b.key, True, "", T_ab, info, stats)

@@ -1,0 +1,334 @@
+"""Registration: every ingested video in one gravity-aligned scene frame (``a2s-register``).
+
+    odometry -> keyframe features -> loop candidates -> verification -> initial placement
+    -> pose graph (GNC) -> honest per-video states -> floor and gravity -> every frame's pose
+
+Odometry, features and verified pairs are cached in the workspace, keyed by the video's
+checksum and the config, so a second session only computes what its new videos need.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import time
+from collections import Counter, deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from a2s_slam.capture.workspace import StoredVideo, Workspace
+from a2s_slam.config import StrictModel, config_hash, dump
+from a2s_slam.errors import A2SError
+from a2s_slam.features import FeatureConfig, extract, from_npz, to_npz
+from a2s_slam.floor import FloorConfig, estimate_floor
+from a2s_slam.graph import Edge, GraphConfig, PoseGraph, attach_to_keyframes, follow_keyframes
+from a2s_slam.log import log, progress
+from a2s_slam.loops import Keyframe, LoopConfig, Verification, candidates, verify
+from a2s_slam.odometry import Odometry, OdometryConfig, OdometryEdge, frame_points, run_odometry
+from a2s_slam.pointcloud import transform
+from a2s_slam.registration_store import VideoRegistration, save_registration
+
+KEY_STRIDE = 1_000_000  # graph key = video number * KEY_STRIDE + frame index
+
+
+class RegisterConfig(StrictModel):
+    walkthrough: str | None = None  # the video that defines the scene frame (default: the first ingested)
+    odometry: OdometryConfig = OdometryConfig()
+    features: FeatureConfig = FeatureConfig()
+    loops: LoopConfig = LoopConfig()
+    graph: GraphConfig = GraphConfig()
+    floor: FloorConfig = FloorConfig()
+
+
+@dataclass
+class Track:
+    """One video's odometry and keyframes, as the pipeline uses them."""
+
+    name: str
+    number: int
+    checksum: str
+    video: StoredVideo
+    odometry: Odometry
+    keyframes: list[Keyframe]
+
+    def key(self, index: int) -> int:
+        return self.number * KEY_STRIDE + int(index)
+
+
+def register(ws: Workspace, config: RegisterConfig) -> dict:
+    names = ws.videos()
+    if not names:
+        raise A2SError(f"{ws.path}: no ingested videos; run a2s-ingest first")
+    walkthrough = config.walkthrough or names[0]
+    if walkthrough not in names:
+        raise A2SError(f"walkthrough '{walkthrough}' is not an ingested video (videos: {', '.join(names)})")
+    timings: dict[str, float] = {}
+    with ws.writing():
+        ws.mark_dead_runs()
+        inputs = hashlib.sha256("".join(ws.video_row(n, "complete")["checksum"] for n in names).encode()).hexdigest()
+        run_id = ws.start_run("register", None, dump(config), config_hash(config), inputs)
+        try:
+            report = _register(ws, names, walkthrough, config, timings)
+        except BaseException as e:
+            ws.finish_run(run_id, "interrupted" if isinstance(e, KeyboardInterrupt) else "failed", str(e) or repr(e))
+            raise
+        ws.finish_run(run_id, "done", summary={v: s["state"] for v, s in report["videos"].items()})
+    return report
+
+
+def _timed(timings: dict, step: str):
+    class _T:
+        def __enter__(self):
+            self.t = time.perf_counter()
+
+        def __exit__(self, *exc):
+            timings[step] = timings.get(step, 0.0) + time.perf_counter() - self.t
+    return _T()
+
+
+def _register(ws: Workspace, names: list[str], walkthrough: str, config: RegisterConfig, timings: dict) -> dict:
+    order = [walkthrough] + [n for n in names if n != walkthrough]
+    tracks = []
+    for number, name in enumerate(order):
+        with _timed(timings, "odometry"):
+            video, checksum = ws.video(name), ws.video_row(name, "complete")["checksum"]
+            odometry = cached_odometry(ws, video, checksum, config.odometry)  # per-video odometry
+        with _timed(timings, "features"):
+            keyframes = cached_keyframes(ws, video, checksum, odometry, number, config)  # keyframe features
+        tracks.append(Track(name, number, checksum, video, odometry, keyframes))
+    by_key = {kf.key: (t, kf) for t in tracks for kf in t.keyframes}
+    with _timed(timings, "loops"):
+        T_world = place_walkthrough(tracks[0])
+        pairs = candidates([kf for t in tracks for kf in t.keyframes], T_world, config.loops)  # retrieval+proximity
+        checks = verify_pairs(ws, pairs, by_key, config)  # geometric verification, ICP depth edges
+    with _timed(timings, "graph"):
+        T_world = initial_placement(tracks, checks)  # chain videos to the walkthrough through verified edges
+        graph, edge_ids = build_graph(tracks, checks, T_world, config.graph)
+        result = graph.optimize()  # LM with robust loops, then GNC (TLS); odometry known inliers
+    states = video_states(tracks, checks, T_world, result, edge_ids)  # honest failure
+    with _timed(timings, "floor"):
+        floor = align_floor(tracks[0], result.poses, config.floor)  # gravity up, floor at z = 0
+    registrations = frame_poses(tracks, result.poses, states, floor.T_scene_world)  # non-keyframes follow
+    report = make_report(tracks, pairs, checks, result, edge_ids, states, floor, timings)
+    save_registration(ws, registrations, graph_in_scene_frame(graph, result, floor.T_scene_world),
+                      {k: (by_key[k][0].name, by_key[k][1].index) for k in graph.initial}, report)
+    return report
+
+
+def graph_in_scene_frame(graph: PoseGraph, result, T_scene_world: np.ndarray) -> str:
+    """g2o text of the solved graph in the scene frame; loops the graph rejected keep a '-rejected' kind."""
+    graph.initial = {k: T_scene_world @ T for k, T in result.poses.items()}
+    for p in graph.priors.values():
+        p.T_world = T_scene_world @ p.T_world
+    for i in result.rejected:
+        if i in graph.edges:
+            graph.edges[i].kind += "-rejected"
+    return graph.to_g2o()
+
+
+# ---- per-video steps ------------------------------------------------------------------------------
+def _cache_name(ws: Workspace, kind: str, name: str, checksum: str, config: StrictModel) -> str:
+    return f"registration/cache/{kind}-{name}-{checksum[:12]}-{config_hash(config)}.npz"
+
+
+def _save_npz(ws: Workspace, rel: str, **arrays) -> None:
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    ws.write_file(rel, buf.getvalue())
+
+
+def cached_odometry(ws: Workspace, video: StoredVideo, checksum: str, config: OdometryConfig) -> Odometry:
+    rel = _cache_name(ws, "odometry", video.name, checksum, config)
+    if (ws.path / rel).is_file():
+        d = np.load(ws.path / rel)
+        edges = [OdometryEdge(int(i), int(j), T, info, float(f))
+                 for i, j, T, info, f in zip(d["ei"], d["ej"], d["eT"], d["einfo"], d["efit"])]
+        return Odometry(d["T"], d["keyframes"], edges, str(d["source"]), float(d["seconds"]))
+    odo = run_odometry(video, config)
+    _save_npz(ws, rel, T=odo.T_odom_cam, keyframes=odo.keyframes, source=odo.source, seconds=odo.seconds,
+              ei=np.array([e.i for e in odo.edges], int), ej=np.array([e.j for e in odo.edges], int),
+              eT=np.array([e.T_ij for e in odo.edges]).reshape(-1, 4, 4),
+              einfo=np.array([e.information for e in odo.edges]).reshape(-1, 6, 6),
+              efit=np.array([e.fitness for e in odo.edges]))
+    return odo
+
+
+def cached_keyframes(ws, video, checksum, odometry: Odometry, number: int, config: RegisterConfig) -> list[Keyframe]:
+    rel = _cache_name(ws, "features", video.name, checksum, config.features)
+    cached = dict(np.load(ws.path / rel)) if (ws.path / rel).is_file() else {}
+    out, new = [], {}
+    with progress() as bar:
+        task = bar.add_task(f"features {video.name}", total=len(odometry.keyframes))
+        for index in odometry.keyframes.tolist():
+            frame = video.read(index)
+            prefix = f"{index}/"
+            if prefix + "keypoints" in cached:
+                feats = from_npz({k[len(prefix):]: v for k, v in cached.items() if k.startswith(prefix)})
+            else:
+                feats = extract(frame.rgb, config.features)
+                new.update({prefix + k: v for k, v in to_npz(feats).items()})
+            points = frame_points(frame, config.odometry)
+            out.append(Keyframe(number * KEY_STRIDE + index, video.name, index, feats, points, frame.K_rgb,
+                                frame.K_depth, frame.depth))
+            bar.advance(task)
+    if new:
+        _save_npz(ws, rel, **cached, **new)
+    return out
+
+
+# ---- loops ----------------------------------------------------------------------------------------
+def place_walkthrough(walk: Track) -> dict[int, np.ndarray]:
+    return {kf.key: walk.odometry.T_odom_cam[kf.index] for kf in walk.keyframes}
+
+
+def verify_pairs(ws: Workspace, pairs, by_key, config: RegisterConfig) -> list[Verification]:
+    """Verify each candidate pair, reusing earlier sessions' verdicts for the same frames and config."""
+    rel = f"registration/cache/verified-{config_hash(config.loops)}-{config_hash(config.features)}.json"
+    cache = json.loads((ws.path / rel).read_text()) if (ws.path / rel).is_file() else {}
+    out = []
+    with progress() as bar:
+        task = bar.add_task("verifying loop candidates", total=len(pairs))
+        for a, b, how in pairs:
+            (ta, ka), (tb, kb) = by_key[a], by_key[b]
+            tag = f"{ta.checksum[:12]}:{ka.index}|{tb.checksum[:12]}:{kb.index}"
+            if tag in cache:
+                c = cache[tag]
+                v = Verification(a, b, c["ok"], c["reason"], None if c["T"] is None else np.array(c["T"]),
+                                 None if c["info"] is None else np.array(c["info"]), c["stats"])
+            else:
+                v = verify(ka, kb, config.loops)
+                cache[tag] = {"ok": v.ok, "reason": v.reason, "stats": v.stats,
+                              "T": None if v.T_ab is None else v.T_ab.tolist(),
+                              "info": None if v.information is None else v.information.tolist()}
+            v.stats["candidate"] = how
+            out.append(v)
+            bar.advance(task)
+    ws.write_file(rel, json.dumps(cache).encode())
+    return out
+
+
+def initial_placement(tracks: list[Track], checks: list[Verification]) -> dict[int, np.ndarray]:
+    """Walkthrough keyframes at their odometry poses; every other video placed through the first verified
+    edge that reaches it from an already placed video (breadth first), moved rigidly with its odometry."""
+    track_of = {kf.key: t for t in tracks for kf in t.keyframes}
+    T_world = place_walkthrough(tracks[0])
+    placed, queue = {tracks[0].name}, deque([tracks[0].name])
+    links = [c for c in checks if c.ok and track_of[c.a].name != track_of[c.b].name]
+    while queue:
+        current = queue.popleft()
+        for c in links:
+            for src, dst, T_src_dst in ((c.a, c.b, c.T_ab), (c.b, c.a, None)):
+                ts, td = track_of[src], track_of[dst]
+                if ts.name != current or td.name in placed:
+                    continue
+                T_src_dst = T_src_dst if T_src_dst is not None else np.linalg.inv(c.T_ab)
+                T_world_dst = T_world[src] @ T_src_dst
+                T_world_odom = T_world_dst @ np.linalg.inv(td.odometry.T_odom_cam[dst % KEY_STRIDE])
+                for kf in td.keyframes:
+                    T_world[kf.key] = T_world_odom @ td.odometry.T_odom_cam[kf.index]
+                placed.add(td.name)
+                queue.append(td.name)
+    return T_world
+
+
+def build_graph(tracks: list[Track], checks: list[Verification], T_world: dict[int, np.ndarray],
+                config: GraphConfig) -> tuple[PoseGraph, dict[int, Verification]]:
+    """Placed keyframes as poses; odometry edges (known inliers); verified loops (robust); the anchor."""
+    graph = PoseGraph(config)
+    for t in tracks:
+        for kf in t.keyframes:
+            if kf.key in T_world:
+                graph.add_pose(kf.key, T_world[kf.key])
+        for e in t.odometry.edges:
+            if t.key(e.i) in T_world:
+                graph.add_edge(Edge(t.key(e.i), t.key(e.j), e.T_ij, e.information, f"odometry-{t.odometry.source}",
+                                    robust=False))
+    edge_ids = {}
+    for c in checks:
+        if c.ok and c.a in T_world and c.b in T_world:
+            edge_ids[graph.add_edge(Edge(c.a, c.b, c.T_ab, c.information, "loop-icp", robust=True))] = c
+    graph.anchor(tracks[0].keyframes[0].key)
+    return graph, edge_ids
+
+
+def video_states(tracks, checks, T_world, result, edge_ids) -> dict[str, dict]:
+    """registered / unregistered with the reason, from what connects each video to the walkthrough."""
+    anchor = tracks[0].keyframes[0].key
+    main = next(c for c in result.components if anchor in c)
+    track_of = {kf.key: t.name for t in tracks for kf in t.keyframes}
+    states = {}
+    for t in tracks:
+        mine = [c for c in checks if t.name in (track_of[c.a], track_of[c.b]) and track_of[c.a] != track_of[c.b]]
+        accepted = [i for i, c in edge_ids.items() if c in mine and result.inlier.get(i, False)]
+        rejected = [i for i, c in edge_ids.items() if c in mine and not result.inlier.get(i, True)]
+        ok = sum(c.ok for c in mine)
+        state = {"state": "registered", "reason": "", "candidates": len(mine), "verified": ok,
+                 "accepted_loops": len(accepted), "rejected_loops": len(rejected),
+                 "confidence": 1.0 if t is tracks[0] else (len(accepted) / ok if ok else 0.0)}
+        if t is not tracks[0] and t.keyframes[0].key not in main:
+            state["state"] = "unregistered"
+            if not mine:
+                state["reason"] = "no loop candidates with any other video"
+            elif ok == 0:
+                common = Counter(c.reason.split(" (")[0] for c in mine).most_common(1)[0][0]
+                state["reason"] = f"verification failed for all {len(mine)} candidates (mostly: {common})"
+            else:
+                state["reason"] = f"its {ok} verified loops were rejected as outliers by the pose graph"
+            state["confidence"] = 0.0
+        states[t.name] = state
+    return states
+
+
+def align_floor(walk: Track, poses: dict[int, np.ndarray], config: FloorConfig):
+    points = np.concatenate([transform(poses[kf.key], kf.points[::4]) for kf in walk.keyframes])
+    cams = np.stack([poses[kf.key] for kf in walk.keyframes])
+    floor = estimate_floor(points, cams, config)
+    log.info(f"scene frame: {floor.note}")
+    return floor
+
+
+def frame_poses(tracks, poses, states, T_scene_world) -> list[VideoRegistration]:
+    """Every stored frame follows its nearest keyframe rigidly; unregistered videos get NaN poses."""
+    out = []
+    for t in tracks:
+        n = len(t.video)
+        st = states[t.name]
+        T = np.full((n, 4, 4), np.nan)
+        if st["state"] == "registered":
+            kf_idx = t.odometry.keyframes
+            parents = kf_idx[attach_to_keyframes(np.arange(n), kf_idx)]
+            old = {t.key(i): t.odometry.T_odom_cam[i] for i in kf_idx}
+            new = {t.key(i): T_scene_world @ poses[t.key(i)] for i in kf_idx}
+            T = follow_keyframes(t.odometry.T_odom_cam, [t.key(i) for i in parents], old, new)
+        out.append(VideoRegistration(t.name, st["state"], st["reason"], T, t.odometry.keyframes, st["confidence"],
+                                     t.checksum))
+    return out
+
+
+def make_report(tracks, pairs, checks, result, edge_ids, states, floor, timings) -> dict:
+    track_of = {kf.key: t.name for t in tracks for kf in t.keyframes}
+    loops = []
+    for i, c in edge_ids.items():
+        rot, trans = result.residuals[i]
+        loops.append({"a": [track_of[c.a], c.a % KEY_STRIDE], "b": [track_of[c.b], c.b % KEY_STRIDE],
+                      "accepted": bool(result.inlier.get(i, False)), "weight": result.weights.get(i),
+                      "residual_deg": float(np.degrees(rot)), "residual_m": trans, **c.stats})
+    failed = Counter(c.reason.split(" (")[0] for c in checks if not c.ok)
+    n_frames = sum(len(t.video) for t in tracks)
+    return {
+        "videos": states,
+        "edges": {"odometry": sum(len(t.odometry.edges) for t in tracks), "candidates": len(pairs),
+                  "verified": sum(c.ok for c in checks), "accepted_loops": sum(lp["accepted"] for lp in loops),
+                  "rejected_loops": sum(not lp["accepted"] for lp in loops), "verification_failures": dict(failed)},
+        "loops": loops,
+        "components": [sorted({track_of[k] for k in comp}) for comp in result.components],
+        "graph": {"poses": len(result.poses), "cost_initial": result.cost_initial, "cost_final": result.cost_final,
+                  "iterations": result.iterations, "seconds": result.seconds},
+        "odometry": {t.name: {"source": t.odometry.source, "keyframes": len(t.keyframes), "frames": len(t.video)}
+                     for t in tracks},
+        "floor": {"found": floor.found, "note": floor.note, "inlier_fraction": floor.inlier_fraction},
+        "timings_s": timings, "frames": n_frames,
+        "frames_per_second": n_frames / max(sum(timings.values()), 1e-9),
+    }

@@ -1,0 +1,99 @@
+"""Registration end to end on real slices: two 7-Scenes videos are placed, a video of another scene is not."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from conftest import RECORD3D, SEVENSCENES, link_slice, need
+
+from a2s_slam.capture import open_capture
+from a2s_slam.capture.ingest import IngestConfig, ingest
+from a2s_slam.capture.workspace import Workspace
+from a2s_slam.geometry import project_to_so3, rotation_angle
+from a2s_slam.pipeline import RegisterConfig, register
+from a2s_slam.registration_store import load_registration
+
+
+def _kitchen(tmp_path, name, frames):
+    src = need(SEVENSCENES)
+    out = tmp_path / name
+    link_slice([src / "camera-intrinsics.txt"] + [src / f"frame-{n:06d}.{k}" for n in frames
+                                                   for k in ("color.jpg", "depth.png", "pose.txt")], out)
+    return out
+
+
+@pytest.fixture(scope="module")
+def registered(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("register")
+    ws = Workspace(tmp / "ws", create=True)
+    # two "videos" of the same kitchen, 2 s each, 3 s apart in the original sequence
+    for name, frames in (("walk", range(0, 60, 2)), ("day2", range(90, 150, 2))):
+        ingest(ws, open_capture(_kitchen(tmp, name, frames)), name, IngestConfig())
+    dance = tmp / "dance"  # a different room entirely
+    src = need(RECORD3D)
+    dance.mkdir()
+    (dance / "metadata").symlink_to(src / "metadata")
+    link_slice([src / "rgbd" / f"{n}{k}" for n in range(0, 90) for k in (".jpg", ".depth", ".conf")], dance / "rgbd")
+    ingest(ws, open_capture(dance), "office", IngestConfig())
+    report = register(ws, RegisterConfig(walkthrough="walk"))
+    return ws, report
+
+
+def test_same_scene_videos_are_placed_within_bounds(registered):
+    ws, report = registered
+    regs = load_registration(ws)
+    assert regs["walk"].state == "registered" and regs["day2"].state == "registered"
+    assert report["videos"]["day2"]["accepted_loops"] >= 1
+    # every frame of both videos against the ground truth, after one rigid alignment
+    est = np.concatenate([regs[n].T_world_cam for n in ("walk", "day2")])
+    gt = np.concatenate([ws.video(n).poses("reference") for n in ("walk", "day2")])
+    assert np.isfinite(est).all()
+    # rotation from the orientations (positions of 4 s of hand-held motion constrain it poorly)
+    R = project_to_so3(sum(g[:3, :3] @ e[:3, :3].T for e, g in zip(est, gt)))
+    mu_e, mu_g = est[:, :3, 3].mean(0), gt[:, :3, 3].mean(0)
+    err = np.linalg.norm(est[:, :3, 3] @ R.T + (mu_g - R @ mu_e) - gt[:, :3, 3], axis=1)
+    assert np.sqrt((err**2).mean()) < 0.05, f"ATE {np.sqrt((err ** 2).mean()):.3f} m"
+    rot = [np.degrees(rotation_angle((R @ e[:3, :3]).T @ project_to_so3(g[:3, :3]))) for e, g in zip(est, gt)]
+    assert np.mean(rot) < 3.0
+
+
+def test_other_scene_is_reported_unregistered_with_a_reason(registered):
+    ws, report = registered
+    office = load_registration(ws)["office"]
+    assert office.state == "unregistered" and office.reason
+    assert np.isnan(office.T_world_cam).all()
+    assert report["videos"]["office"]["accepted_loops"] == 0
+
+
+def test_scene_frame_is_gravity_aligned(registered):
+    ws, report = registered
+    gravity = np.loadtxt(SEVENSCENES / "gravity-direction.txt")  # in the dataset's world frame
+    regs = load_registration(ws)
+    gt, est = ws.video("walk").poses("reference")[0], regs["walk"].T_world_cam[0]
+    # gravity seen from the first camera: from the dataset, and from our scene frame (down is -z)
+    g_cam_truth = project_to_so3(gt[:3, :3]).T @ gravity
+    g_cam_ours = est[:3, :3].T @ np.array([0, 0, -1.0])
+    angle = np.degrees(np.arccos(np.clip(g_cam_truth @ g_cam_ours / np.linalg.norm(g_cam_truth), -1, 1)))
+    assert angle < 5.0, f"gravity off by {angle:.1f} deg ({report['floor']['note']})"
+
+
+def test_report_and_outputs(registered):
+    ws, report = registered
+    saved = json.loads((ws.path / "registration" / "report.json").read_text())
+    assert saved["edges"]["odometry"] >= 1 and saved["edges"]["candidates"] >= saved["edges"]["verified"]
+    assert set(saved["videos"]) == {"walk", "day2", "office"}
+    g2o = (ws.path / "registration" / "graph.g2o").read_text()
+    assert g2o.count("VERTEX_SE3:QUAT") == sum(s["keyframes"] for n, s in saved["odometry"].items() if n != "office")
+    runs = ws.db.execute("SELECT status FROM runs WHERE stage = 'register'").fetchall()
+    assert [r[0] for r in runs] == ["done"]
+
+
+def test_second_session_reuses_everything_and_agrees(registered):
+    ws, report = registered
+    first = load_registration(ws)
+    again = register(ws, RegisterConfig(walkthrough="walk"))
+    assert again["timings_s"]["odometry"] < 0.5 * report["timings_s"]["odometry"]  # cached, not recomputed
+    for name in ("walk", "day2"):
+        np.testing.assert_allclose(load_registration(ws)[name].T_world_cam, first[name].T_world_cam, atol=1e-6)
