@@ -87,6 +87,11 @@ def workspace_status(ws: Workspace) -> dict:
         last[(r["stage"], r["target"])] = r
     stages = [{k: r[k] for k in ("stage", "target", "status", "seconds")} for r in last.values()]
     errors = [{k: r[k] for k in ("id", "stage", "target", "status", "error")} for r in runs if r["error"]][-5:]
+    registration = ws.path / "registration" / "videos.json"
+    placed = json.loads(registration.read_text()) if registration.is_file() else {}
+    for v in videos:
+        r = placed.get(v["name"])
+        v["registration"] = "not run" if r is None else r["state"] + (f": {r['reason']}" if r["reason"] else "")
     return {"workspace": str(ws.path.resolve()), "videos": videos, "stages": stages, "last_errors": errors}
 
 
@@ -103,12 +108,14 @@ def status_main(argv=None):
         return
     from rich.table import Table
     t = Table(title=f"videos in {status['workspace']}")
-    for c in ("video", "state", "format", "frames", "bad", "rate (fps)", "device poses", "reference poses"):
+    for c in ("video", "state", "format", "frames", "bad", "rate (fps)", "device poses", "reference poses",
+              "registration"):
         t.add_column(c)
     for v in status["videos"]:
         state = v["state"] if v["state"] == "ingested" else "[yellow]partial: run a2s-ingest again[/]"
         t.add_row(v["name"], state, v["format"], f"{v['frames']}/{v['selected'] or '?'}", str(len(v["bad_frames"])),
-                  f"{v['source_fps']:.1f} -> {v['fps'] or 'all'}", str(v["device_poses"]), str(v["reference_poses"]))
+                  f"{v['source_fps']:.1f} -> {v['fps'] or 'all'}", str(v["device_poses"]), str(v["reference_poses"]),
+                  v["registration"])
     out.print(t)
     for v in status["videos"]:
         for b in v["bad_frames"][:10]:
@@ -150,6 +157,8 @@ def register_main(argv=None):
     ws = Workspace(args.workspace)
     log_to_file(ws.path / "logs" / "a2s.log")
     report = register(ws, config)
+    from a2s_slam.viz import record_registration
+    recording = record_registration(ws, ws.path / "recordings" / "registration.rrd")
     for name, v in report["videos"].items():
         line = f"{name}: {v['state']}" + (f" ({v['reason']})" if v["reason"] else
                                           f", {v['accepted_loops']} loops accepted, confidence {v['confidence']:.2f}")
@@ -157,7 +166,8 @@ def register_main(argv=None):
     e = report["edges"]
     out.print(f"loops: {e['candidates']} candidates, {e['verified']} verified, {e['accepted_loops']} accepted, "
               f"{e['rejected_loops']} rejected by the pose graph; {report['floor']['note']}", soft_wrap=True)
-    out.print(f"results: {ws.path / 'registration'} (report.json, poses/, graph.g2o)", soft_wrap=True)
+    out.print(f"results: {ws.path / 'registration'} (report.json, poses/, graph.g2o); rerun recording: "
+              f"{recording} (a2s-view {recording})", soft_wrap=True)
 
 
 @run_command

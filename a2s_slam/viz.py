@@ -47,6 +47,69 @@ def record_captures(ws: Workspace, out: Path, image_every: int = 5) -> Path:
                 rec.log(f"{base}/camera/depth", rr.DepthImage(frame.depth, meter=1.0))
                 rec.log(f"{base}/rgb", rr.Image(frame.rgb).compress(jpeg_quality=80))
             bar.advance(task)
+    return _save(rec, out)
+
+
+EDGE_COLORS = {"odometry": [150, 150, 150], "loop": [40, 200, 60], "rejected": [230, 30, 30]}
+
+
+def _edge_color(kind: str) -> list[int]:
+    return EDGE_COLORS["rejected" if kind.endswith("-rejected") else "odometry" if kind.startswith("odometry")
+                       else "loop"]
+
+
+def record_registration(ws: Workspace, out: Path, points_every: int = 8) -> Path:
+    """The registered scene: keyframe point clouds and camera frusta, every video's trajectory in its
+    colour, the pose graph's edges by type (odometry grey, accepted loops green, rejected loops red),
+    and each video's frames over its ``time`` timeline."""
+    from a2s_slam.graph import PoseGraph
+    from a2s_slam.pointcloud import points_from_depth, transform
+    from a2s_slam.registration_store import graph_files, load_registration
+
+    regs = load_registration(ws)
+    g2o, keys = graph_files(ws)
+    graph = PoseGraph.from_g2o(g2o)
+    rec = rr.RecordingStream("a2s", recording_id=f"registration-{ws.path.resolve()}")
+    rec.log("scene", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+    for kind in ("odometry", "loop", "rejected"):
+        segments = [[graph.initial[e.i][:3, 3], graph.initial[e.j][:3, 3]] for e in graph.edges.values()
+                    if _edge_color(e.kind) == EDGE_COLORS[kind]]
+        if segments:
+            rec.log(f"scene/graph/{kind}", rr.LineStrips3D(segments, colors=[EDGE_COLORS[kind]]), static=True)
+    with progress() as bar:
+        task = bar.add_task("recording registration", total=len(regs))
+        for n, (name, reg) in enumerate(regs.items()):
+            base, color = f"scene/videos/{name}", PALETTE[n % len(PALETTE)]
+            rec.log(f"{base}/state", rr.TextDocument(f"{reg.state} {reg.reason}".strip()), static=True)
+            if reg.state != "registered":
+                bar.advance(task)
+                continue
+            video = ws.video(name)
+            ok = np.isfinite(reg.T_world_cam).all(axis=(1, 2))
+            rec.log(f"{base}/trajectory", rr.LineStrips3D([reg.T_world_cam[ok, :3, 3]], colors=[color]), static=True)
+            for k in reg.keyframes.tolist():
+                frame, T = video.read(k), reg.T_world_cam[k]
+                pts = transform(T, points_from_depth(frame.depth, frame.K_depth, points_every, 0.1, 5.0))
+                rec.log(f"{base}/keyframes/{k}/points", rr.Points3D(pts, colors=color, radii=0.005), static=True)
+                rec.log(f"{base}/keyframes/{k}", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]), static=True)
+                h, w = frame.depth.shape
+                rec.log(f"{base}/keyframes/{k}/cam", rr.Pinhole(image_from_camera=frame.K_depth, resolution=[w, h],
+                                                                 camera_xyz=rr.ViewCoordinates.RDF,
+                                                                 image_plane_distance=0.1, color=color), static=True)
+            for k in np.flatnonzero(ok)[::5].tolist():
+                frame = video.read(k)
+                rec.set_time("time", duration=frame.timestamp)
+                T = reg.T_world_cam[k]
+                rec.log(f"{base}/camera", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
+                rec.log(f"{base}/camera/image", rr.Pinhole(image_from_camera=frame.K_rgb,
+                                                           resolution=[frame.rgb.shape[1], frame.rgb.shape[0]],
+                                                           camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=0.2))
+                rec.log(f"{base}/camera/image", rr.Image(frame.rgb).compress(jpeg_quality=75))
+            bar.advance(task)
+    return _save(rec, out)
+
+
+def _save(rec: rr.RecordingStream, out: Path) -> Path:
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.name}.tmp")
     rec.save(str(tmp))
