@@ -30,12 +30,20 @@ $(STAMP): pyproject.toml
 test: system-deps $(STAMP)
 	$(BIN)/python -m pytest -q
 
+# Every stage built so far, on the synthetic home (no download, no GPU). Each step skips what is done.
 demo: system-deps $(STAMP)
 	$(BIN)/a2s-synth --preset demo --out $(DEMO)/captures
 	$(BIN)/a2s-ingest $(DEMO)/captures/*/ --workspace $(DEMO)/workspace
+	$(BIN)/a2s-register --workspace $(DEMO)/workspace
+	$(BIN)/a2s-evaluate --workspace $(DEMO)/workspace --reference $(DEMO)/captures
+	$(BIN)/a2s-view --workspace $(DEMO)/workspace --no-open
 	$(BIN)/a2s-status --workspace $(DEMO)/workspace
 	@echo
-	@echo "demo results: $(DEMO)/workspace (catalog, frames, logs)  captures with ground truth: $(DEMO)/captures"
+	@echo "demo results:"
+	@echo "  workspace (catalog, frames, registration, logs): $(DEMO)/workspace"
+	@echo "  synthetic captures with their ground truth:       $(DEMO)/captures"
+	@echo "  rerun recordings: $(DEMO)/workspace/recordings/registration.rrd and captures.rrd"
+	@echo "  open one with:    $(BIN)/a2s-view $(DEMO)/workspace/recordings/registration.rrd"
 
 bench: system-deps $(STAMP)
 	$(BIN)/python bench/bench_ingest.py

@@ -171,6 +171,31 @@ def register_main(argv=None):
 
 
 @run_command
+def evaluate_main(argv=None):
+    p = argparse.ArgumentParser(
+        prog="a2s-evaluate",
+        description="Compare a registered workspace with reference poses: ATE (RMSE of camera positions after "
+                    "one rigid alignment of all videos together) and each video's mean translation and rotation "
+                    "error. References: the captures' own (e.g. 7-Scenes pose files), or --reference DIR holding "
+                    "<video>.txt (TUM) or the synthetic world's <video>/ground_truth.npz.",
+        epilog="examples:\n  a2s-evaluate --workspace ws\n  a2s-evaluate --workspace ws --reference demo-output/captures",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--workspace", "-w", type=Path, required=True, metavar="WS")
+    p.add_argument("--reference", type=Path, metavar="DIR", help="folder of reference trajectories")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    args = p.parse_args(argv)
+    from a2s_slam.evaluate import registration_errors
+    result = registration_errors(Workspace(args.workspace), args.reference)
+    if args.json:
+        print(json.dumps(result, indent=2))
+        return
+    out.print(f"ATE RMSE {100 * result['ate_rmse_m']:.1f} cm over {result['frames']} frames")
+    for name, v in result["videos"].items():
+        out.print(f"  {name}: " + (f"{100 * v['translation_m']:.1f} cm, {v['rotation_deg']:.2f} deg" if v["frames"]
+                                   else f"{v['state']} ({v['reason']})"), highlight=False, soft_wrap=True)
+
+
+@run_command
 def view_main(argv=None):
     p = argparse.ArgumentParser(
         prog="a2s-view",

@@ -4,7 +4,8 @@ import sys
 
 from a2s_slam import cli
 
-COMMANDS = {"ingest": cli.ingest_main, "status": cli.status_main, "view": cli.view_main, "register": cli.register_main}
+COMMANDS = {"ingest": cli.ingest_main, "status": cli.status_main, "view": cli.view_main, "register": cli.register_main,
+            "evaluate": cli.evaluate_main}
 
 if __name__ == "__main__":
     if len(sys.argv) < 2 or sys.argv[1] not in COMMANDS:

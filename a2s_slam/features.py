@@ -17,7 +17,7 @@ from a2s_slam.config import StrictModel
 class FeatureConfig(StrictModel):
     backend: str = "xfeat"
     max_keypoints: int = 1024
-    max_width: int = 320  # images are downscaled to at most this width for extraction (speed on a CPU)
+    width: int = 320  # images are resized to this width for extraction (speed on a CPU; small images upscaled)
     detection_threshold: float = 0.05
 
 
@@ -56,8 +56,8 @@ def extract(rgb: np.ndarray, config: FeatureConfig) -> Features:
         raise ValueError(f"feature backend {config.backend!r} is not available; use 'xfeat'")
     net = _xfeat(config.max_keypoints, config.detection_threshold)
     x = torch.from_numpy(np.array(rgb)).permute(2, 0, 1)[None].float() / 255.0
-    scale = min(1.0, config.max_width / rgb.shape[1])
-    if scale < 1.0:
+    scale = config.width / rgb.shape[1]
+    if scale != 1.0:
         x = torch.nn.functional.interpolate(x, scale_factor=scale, mode="bilinear", antialias=True)
     out = net.detectAndCompute(x)[0]
     kp, desc, sc = (out[k].cpu().numpy().astype(np.float32) for k in ("keypoints", "descriptors", "scores"))

@@ -39,11 +39,29 @@ class GraphConfig(StrictModel):
     # An edge is an inlier when its squared Mahalanobis error is below the chi-square quantile of
     # 6 DoF at this probability (0.99 -> 16.81, i.e. GTSAM error 0.5 * 16.81 = 8.4).
     inlier_chi2_prob: float = 0.99
-    robust_kernel: Literal["huber", "cauchy"] = "cauchy"  # kernel on robust edges in the first LM
-    robust_k: float = 4.1  # kernel width on the Mahalanobis norm (sqrt of chi2_6(0.99) = 4.1)
+    # Front ends (and the g2o benchmarks) often state covariances far looser than the residuals
+    # really are; a threshold on the stated covariance then accepts false loops. With this on, the
+    # chi-square threshold and the kernel width are multiplied by a robust scale s: the median
+    # squared Mahalanobis error of the robust edges over the median of chi2_6 (5.35), corrected for
+    # the graph's redundancy (see residual_scale). False: trust the stated covariances (s = 1).
+    estimate_scale: bool = True
+    robust_kernel: Literal["huber", "cauchy", "none"] = "cauchy"  # kernel on robust edges in the first LM
+    robust_k: float = 4.1  # kernel width on the Mahalanobis norm (sqrt of chi2_6(0.99) = 4.1), times sqrt(s)
     reject_weight: float = 0.5  # robust edges whose final GNC weight is below this are rejected
     max_iterations: int = 100  # LM iterations (each solve, including each GNC inner solve)
-    gnc_max_iterations: int = 100  # GNC outer iterations
+    # GNC outer iterations. The superlinear schedule takes mu from 1e-6 to ~1 in 5 steps and to
+    # ~1e3 (TLS proper) in ~20 more; with cut-short inner solves the weights rarely settle to
+    # exactly 0/1, so without this cap GNC would run its full 100 iterations.
+    gnc_max_iterations: int = 30
+    gnc_cost_tol: float = 1e-4  # GNC stops when its weighted cost changes by less than this fraction
+    # How GNC's mu grows: "superlinear" (sqrt(mu) * step below 1, then mu * step) needs far fewer
+    # outer iterations than "linear" (mu * step) from the small mu a large false loop starts it at.
+    gnc_scheduler: Literal["superlinear", "linear"] = "superlinear"
+    gnc_mu_step: float = 1.4  # GTSAM's default
+    # GNC's inner LM solves are cut short (they only need to sort inliers from outliers); a final
+    # LM on the accepted edges, from GNC's estimate, then converges fully.
+    gnc_inner_iterations: int = 10
+    gnc_inner_tol: float = 1e-3
     relative_error_tol: float = 1e-5  # LM stops when the cost decreases by less than this fraction
     anchor_sigma: float = 1e-6  # std dev (rad, m) of the gauge prior that anchor() adds
 
@@ -83,6 +101,8 @@ class GraphResult:
     seconds: float
     components: list[set[int]] = field(default_factory=list)  # connected over accepted edges
     gauge_keys: list[int] = field(default_factory=list)  # keys held at their initial pose (no anchor)
+    scale: float = 1.0  # robust residual scale s used for the thresholds (1: the stated covariances)
+    chi2_threshold: float = 0.0  # squared Mahalanobis bound of an inlier: s * chi2_6(inlier_chi2_prob)
 
     @property
     def rejected(self) -> list[int]:
@@ -124,6 +144,7 @@ class PoseGraph:
         self._isam: gtsam.ISAM2 | None = None
         self._isam_done: set[int] = set()  # ids already handed to iSAM2
         self._isam_keys: set[int] = set()
+        self._isam_scale = 1.0
 
     # ---- building -------------------------------------------------------------------------------
     def add_pose(self, key: int, T_world_init: np.ndarray) -> None:
@@ -156,21 +177,23 @@ class PoseGraph:
         return i
 
     # ---- factors --------------------------------------------------------------------------------
-    def _noise(self, information: np.ndarray, robust: bool):
+    def _noise(self, information: np.ndarray, robust: bool, scale: float = 1.0):
         gaussian = gtsam.noiseModel.Gaussian.Information(information)
-        if not robust:
-            return gaussian
         c = self.config
+        if not robust or c.robust_kernel == "none":
+            return gaussian
         kernel = (gtsam.noiseModel.mEstimator.Huber if c.robust_kernel == "huber" else
-                  gtsam.noiseModel.mEstimator.Cauchy).Create(c.robust_k)
+                  gtsam.noiseModel.mEstimator.Cauchy).Create(c.robust_k * math.sqrt(scale))
         return gtsam.noiseModel.Robust.Create(kernel, gaussian)
 
-    def _factor(self, id_: int, robust_kernels: bool):
+    def _factor(self, id_: int, robust_kernels: bool, scale: float = 1.0):
         if id_ in self.edges:
             e = self.edges[id_]
-            return gtsam.BetweenFactorPose3(e.i, e.j, _pose3(e.T_ij), self._noise(e.information, robust_kernels and e.robust))
+            noise = self._noise(e.information, robust_kernels and e.robust, scale)
+            return gtsam.BetweenFactorPose3(e.i, e.j, _pose3(e.T_ij), noise)
         p = self.priors[id_]
-        return gtsam.PriorFactorPose3(p.key, _pose3(p.T_world), self._noise(p.information, robust_kernels and p.robust))
+        noise = self._noise(p.information, robust_kernels and p.robust, scale)
+        return gtsam.PriorFactorPose3(p.key, _pose3(p.T_world), noise)
 
     def _is_robust(self, id_: int) -> bool:
         return (self.edges[id_] if id_ in self.edges else self.priors[id_]).robust
@@ -180,12 +203,12 @@ class PoseGraph:
         held = {p.key for p in self.priors.values()}
         return [min(c) for c in _components(self.initial, self.edges.values()) if not c & held]
 
-    def _build(self, robust_kernels: bool) -> tuple[gtsam.NonlinearFactorGraph, list[int], list[int]]:
+    def _build(self, robust_kernels: bool, scale: float = 1.0) -> tuple[gtsam.NonlinearFactorGraph, list[int], list[int]]:
         """Graph of every edge and prior (factor index -> id), plus gauge priors for unanchored components."""
         graph = gtsam.NonlinearFactorGraph()
         ids = sorted(self.edges) + sorted(self.priors)
         for i in ids:
-            graph.add(self._factor(i, robust_kernels))
+            graph.add(self._factor(i, robust_kernels, scale))
         gauge = self._gauge_priors()
         sigma = gtsam.noiseModel.Isotropic.Sigma(6, self.config.anchor_sigma)
         for k in gauge:
@@ -206,7 +229,7 @@ class PoseGraph:
 
     # ---- optimisation ---------------------------------------------------------------------------
     def optimize(self, gnc: bool | None = None, initial: dict[int, np.ndarray] | None = None) -> GraphResult:
-        """Robust LM (odometry Gaussian, robust edges under the kernel), then GNC on its result.
+        """Robust LM (odometry Gaussian, robust edges under the kernel), then GNC-TLS from its result.
 
         ``initial`` warm-starts from earlier poses (e.g. the previous session's result); keys it
         lacks start from ``add_pose``. Components no prior holds keep their smallest key fixed.
@@ -216,26 +239,39 @@ class PoseGraph:
         gnc = c.gnc if gnc is None else gnc
         start = {**self.initial, **{k: v for k, v in (initial or {}).items() if k in self.initial}}
         values = self._values(start)
-        graph, ids, gauge = self._build(robust_kernels=True)
+        robust_ids = [i for i in sorted(self.edges) + sorted(self.priors) if self._is_robust(i)]
+        # 1. LM with the robust kernel (its width scaled to the residuals at the start).
+        graph, ids, gauge = self._build(robust_kernels=True, scale=self.residual_scale(values, robust_ids))
         lm = gtsam.LevenbergMarquardtOptimizer(graph, values, self._lm_params())
         estimate = lm.optimize()
         iterations = lm.iterations()
-        robust_idx = [n for n, i in enumerate(ids) if self._is_robust(i)]
-        if gnc and robust_idx:
-            estimate, w = self._gnc(graph, ids, estimate)
-            weights = {ids[n]: float(w[n]) for n in robust_idx}
+        log.debug("pose graph: robust LM %d iterations, %.1f s", iterations, time.perf_counter() - t0)
+        # 2. The inlier threshold: chi2_6(p), times the residual scale at the robust solution.
+        scale = self.residual_scale(estimate, robust_ids)
+        chi2 = scale * chi2_quantile(c.inlier_chi2_prob)
+        # 3. GNC from the robust solution; odometry, anchors and gauge priors are known inliers.
+        if gnc and robust_ids:
+            estimate, w = self._gnc(graph, ids, estimate, 0.5 * chi2)
+            weights = {ids[n]: float(w[n]) for n in range(len(ids)) if self._is_robust(ids[n])}
             inlier = {i: weights[i] >= c.reject_weight for i in weights}
+            # 4. Plain LM on the accepted edges and priors, from GNC's estimate.
+            final = gtsam.NonlinearFactorGraph()
+            for n in range(graph.size()):
+                if n >= len(ids) or inlier.get(ids[n], True):
+                    final.add(graph.at(n) if n >= len(ids) else self._factor(ids[n], False))
+            estimate = gtsam.LevenbergMarquardtOptimizer(final, estimate, self._lm_params()).optimize()
         else:
-            d2 = {ids[n]: 2.0 * self._factor(ids[n], False).error(estimate) for n in robust_idx}
-            weights = {i: float(graph.at(n).noiseModel().robust().weight(math.sqrt(d2[i])))
-                       for n, i in zip(robust_idx, d2)}
-            inlier = {i: d2[i] <= chi2_quantile(c.inlier_chi2_prob) for i in d2}
+            d2 = {i: 2.0 * self._factor(i, False).error(estimate) for i in robust_ids}
+            kernel = self._noise(np.eye(6), True, scale)
+            weights = {i: float(kernel.robust().weight(math.sqrt(d2[i]))) if c.robust_kernel != "none" else 1.0
+                       for i in robust_ids}
+            inlier = {i: d2[i] <= chi2 for i in robust_ids}
         poses = {k: estimate.atPose3(k).matrix() for k in self.initial}
         accepted = [i for i in ids if inlier.get(i, True)]
         result = GraphResult(
             poses=poses, inlier=inlier, weights=weights, residuals=self.residuals(poses),
             cost_initial=self.cost(start), cost_final=self.cost(poses, accepted), iterations=iterations,
-            seconds=time.perf_counter() - t0,
+            seconds=time.perf_counter() - t0, scale=scale, chi2_threshold=chi2,
             components=_components(self.initial, [self.edges[i] for i in accepted if i in self.edges]),
             gauge_keys=gauge)
         if result.rejected:
@@ -245,18 +281,41 @@ class PoseGraph:
                         sorted((len(s) for s in result.components), reverse=True))
         return result
 
-    def _gnc(self, graph, ids: list[int], start: gtsam.Values) -> tuple[gtsam.Values, np.ndarray]:
-        """GNC (TLS or GM) from ``start``; non-robust factors and gauge priors are known inliers."""
+    def residual_scale(self, values: gtsam.Values, ids: list[int]) -> float:
+        """Robust scale s of the stated covariances (s > 1: they are over-confident).
+
+        s = median d^2 of ``ids`` / (median of chi2_6 * redundancy), where the redundancy
+        (m - n + c) / m (m edges and priors, n poses, c components) is the share of a least-squares
+        residual the fit leaves: in a graph with few loops the odometry absorbs most of each loop's
+        error, and without it the scale (so the threshold) would come out far too small.
+        """
+        if not self.config.estimate_scale or len(ids) < 5:
+            return 1.0
+        m = len(self.edges) + sum(p.kind != "anchor" for p in self.priors.values())
+        redundancy = (m - len(self.initial) + len(_components(self.initial, self.edges.values()))) / m
+        d2 = [2.0 * self._factor(i, False).error(values) for i in ids]
+        return float(max(np.median(d2) / (chi2_quantile(0.5) * max(redundancy, 1e-3)), 1e-12))
+
+    def _gnc(self, graph, ids: list[int], start: gtsam.Values, threshold: float) -> tuple[gtsam.Values, np.ndarray]:
+        """GNC (TLS or GM) from ``start``: non-robust factors and gauge priors are known inliers;
+        ``threshold`` is on GTSAM's factor error (0.5 d^2), so it is half the chi-square bound."""
         c = self.config
-        params = gtsam.GncLMParams(self._lm_params())
+        inner = self._lm_params()
+        inner.setMaxIterations(c.gnc_inner_iterations)
+        inner.setRelativeErrorTol(c.gnc_inner_tol)
+        params = gtsam.GncLMParams(inner)
         params.setLossType(gtsam.GncLossType.TLS if c.loss == "tls" else gtsam.GncLossType.GM)
-        params.setMaxIterations(c.gnc_max_iterations)
-        known = [n for n in range(graph.size()) if n >= len(ids) or not self._is_robust(ids[n])]
-        params.setKnownInliers(known)
+        params.setScheduler(gtsam.GncScheduler.SuperLinear if c.gnc_scheduler == "superlinear" else
+                            gtsam.GncScheduler.Linear)
+        params.setLambdaStep(c.gnc_mu_step)  # the python wrapper's name for GNC's mu step
+        params.maxIterations = c.gnc_max_iterations  # (setMaxIterations prints a warning)
+        params.setRelativeCostTol(c.gnc_cost_tol)
+        params.setKnownInliers([n for n in range(graph.size()) if n >= len(ids) or not self._is_robust(ids[n])])
         gnc = gtsam.GncLMOptimizer(graph, start, params)
-        # GNC's inlier threshold is on GTSAM's error 0.5 * d^2, so 0.5 * chi2_6(p).
-        gnc.setInlierCostThresholdsAtProbability(c.inlier_chi2_prob)
+        gnc.setInlierCostThresholds(threshold)
+        t0 = time.perf_counter()
         estimate = gnc.optimize()
+        log.debug("pose graph: GNC %.1f s", time.perf_counter() - t0)
         return estimate, np.asarray(gnc.getWeights())
 
     def update(self) -> GraphResult:
@@ -272,10 +331,13 @@ class PoseGraph:
             params.setRelinearizeThreshold(1e-3)
             params.relinearizeSkip = 1
             self._isam = gtsam.ISAM2(params)
+            # The kernel width is fixed at the first call, from the residuals at the initial poses.
+            self._isam_scale = self.residual_scale(self._values(self.initial),
+                                                   [i for i in {**self.edges, **self.priors} if self._is_robust(i)])
         new_ids = [i for i in sorted(self.edges) + sorted(self.priors) if i not in self._isam_done]
         graph = gtsam.NonlinearFactorGraph()
         for i in new_ids:
-            graph.add(self._factor(i, robust_kernels=True))
+            graph.add(self._factor(i, robust_kernels=True, scale=self._isam_scale))
         held = {p.key for p in self.priors.values()} | self._isam_keys
         sigma = gtsam.noiseModel.Isotropic.Sigma(6, self.config.anchor_sigma)
         gauge = [min(c) for c in _components(self.initial, self.edges.values()) if not c & held]
@@ -298,11 +360,13 @@ class PoseGraph:
         poses = {k: estimate.atPose3(k).matrix() for k in self.initial}
         robust = [i for i in self._isam_done if self._is_robust(i)]
         d2 = {i: 2.0 * self._factor(i, False).error(estimate) for i in robust}
-        inlier = {i: d2[i] <= chi2_quantile(self.config.inlier_chi2_prob) for i in robust}
+        scale = self.residual_scale(estimate, robust)
+        inlier = {i: d2[i] <= scale * chi2_quantile(self.config.inlier_chi2_prob) for i in robust}
         return GraphResult(poses=poses, inlier=inlier, weights={i: float(inlier[i]) for i in robust},
                            residuals=self.residuals(poses), cost_initial=float("nan"),
                            cost_final=self.cost(poses, [i for i in self._isam_done if inlier.get(i, True)]),
-                           iterations=it + 1, seconds=time.perf_counter() - t0,
+                           iterations=it + 1, seconds=time.perf_counter() - t0, scale=scale,
+                           chi2_threshold=scale * chi2_quantile(self.config.inlier_chi2_prob),
                            components=_components(self.initial, [self.edges[i] for i in self._isam_done
                                                                  if i in self.edges and inlier.get(i, True)]),
                            gauge_keys=gauge)

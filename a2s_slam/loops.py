@@ -9,6 +9,7 @@ is recorded as its reason.
 
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -22,17 +23,21 @@ from a2s_slam.pointcloud import icp_information, o3d_cloud
 
 
 class LoopConfig(StrictModel):
-    retrieval_top_k: int = 5  # most similar keyframes proposed per keyframe
+    proposer_stride: int = 2  # every n-th keyframe of a video proposes candidates (all can be proposed)
+    retrieval_top_k: int = 3  # most similar keyframes of other videos proposed per proposing keyframe
+    retrieval_top_k_same_video: int = 1  # ... and of its own video (frames far apart in time)
     min_similarity: float = 0.8  # global descriptor cosine similarity
     proximity_radius: float = 0.5  # m: keyframes this close under the current estimate are proposed too
     proximity_angle_deg: float = 45.0  # ... if they also look the same way within this angle
+    proximity_top_k: int = 2  # nearest such keyframes proposed per keyframe
     min_frame_gap: int = 30  # within a video, pairs closer in time than this are left to odometry
     min_cossim: float = 0.82  # descriptor similarity of a feature match (mutual nearest neighbours)
     min_matches: int = 40
     pnp_reprojection_px: float = 4.0
     min_pnp_inliers: int = 30
-    icp_voxel: float = 0.03  # m, clouds downsampled for ICP
-    icp_max_distance: float = 0.06  # m
+    icp_voxel: float = 0.04  # m, clouds downsampled for ICP
+    icp_max_distance: float = 0.08  # m
+    icp_iterations: int = 20
     min_icp_fitness: float = 0.5  # fraction of b's points with a match in a after ICP
     max_icp_rmse: float = 0.03  # m
     max_icp_correction: float = 0.25  # m: ICP moving far from PnP means one of them is wrong
@@ -50,6 +55,14 @@ class Keyframe:
     K_rgb: np.ndarray
     K_depth: np.ndarray
     depth: np.ndarray = field(repr=False, default=None)
+    _icp_cloud: o3d.geometry.PointCloud | None = field(repr=False, default=None)
+
+    def icp_cloud(self, voxel: float) -> o3d.geometry.PointCloud:
+        """The keyframe's points downsampled with normals, computed once for all its candidate pairs."""
+        if self._icp_cloud is None:
+            self._icp_cloud = o3d_cloud(self.points).voxel_down_sample(voxel)
+            self._icp_cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3 * voxel, max_nn=30))
+        return self._icp_cloud
 
 
 @dataclass
@@ -77,19 +90,30 @@ def candidates(keyframes: list[Keyframe], T_world: dict[int, np.ndarray], config
             return False
         return a.video != b.video or abs(a.index - b.index) >= config.min_frame_gap
 
-    for i in range(len(keyframes)):
-        order = [j for j in np.argsort(-sim[i]) if j != i and allowed(i, j) and sim[i, j] >= config.min_similarity]
-        for j in order[:config.retrieval_top_k]:
-            pairs.setdefault(tuple(sorted((i, j))), "retrieval")
+    video = np.array([k.video for k in keyframes])
+    seen, proposers = Counter(), []
+    for i, k in enumerate(keyframes):
+        if seen[k.video] % config.proposer_stride == 0:
+            proposers.append(i)
+        seen[k.video] += 1
+    for i in proposers:
+        for same, top_k in ((False, config.retrieval_top_k), (True, config.retrieval_top_k_same_video)):
+            order = [j for j in np.argsort(-sim[i]) if j != i and (video[j] == video[i]) == same and allowed(i, j)
+                     and sim[i, j] >= config.min_similarity]
+            for j in order[:top_k]:
+                pairs.setdefault(tuple(sorted((i, j))), "retrieval")
     placed = [i for i, k in enumerate(keyframes) if k.key in T_world]
-    for n, i in enumerate(placed):
-        for j in placed[n + 1:]:
-            if not allowed(i, j) or (i, j) in pairs:
+    for i in [i for i in proposers if keyframes[i].key in T_world]:
+        near = []
+        for j in placed:
+            if j == i or not allowed(i, j):
                 continue
             T_ij = np.linalg.inv(T_world[keyframes[i].key]) @ T_world[keyframes[j].key]
-            if (np.linalg.norm(T_ij[:3, 3]) < config.proximity_radius
-                    and np.degrees(rotation_angle(T_ij[:3, :3])) < config.proximity_angle_deg):
-                pairs[(i, j)] = "proximity"
+            d = np.linalg.norm(T_ij[:3, 3])
+            if d < config.proximity_radius and np.degrees(rotation_angle(T_ij[:3, :3])) < config.proximity_angle_deg:
+                near.append((d, j))
+        for _, j in sorted(near)[:config.proximity_top_k]:
+            pairs.setdefault(tuple(sorted((i, j))), "proximity")
     return [(keyframes[i].key, keyframes[j].key, how) for (i, j), how in sorted(pairs.items())]
 
 
@@ -131,14 +155,11 @@ def verify(a: Keyframe, b: Keyframe, config: LoopConfig) -> Verification:
 
 
 def _refine_icp(a: Keyframe, b: Keyframe, T_init: np.ndarray, stats: dict, config: LoopConfig) -> Verification:
-    target = o3d_cloud(a.points).voxel_down_sample(config.icp_voxel)
-    source = o3d_cloud(b.points).voxel_down_sample(config.icp_voxel)
-    for cloud in (target, source):
-        cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3 * config.icp_voxel, max_nn=30))
+    target, source = a.icp_cloud(config.icp_voxel), b.icp_cloud(config.icp_voxel)
     result = o3d.pipelines.registration.registration_icp(
         source, target, config.icp_max_distance, T_init,
         o3d.pipelines.registration.TransformationEstimationPointToPlane(),
-        o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=30))
+        o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=config.icp_iterations))
     T_ab = np.asarray(result.transformation)
     correction = float(np.linalg.norm((np.linalg.inv(T_init) @ T_ab)[:3, 3]))
     stats.update(icp_fitness=float(result.fitness), icp_rmse=float(result.inlier_rmse), icp_correction=correction)

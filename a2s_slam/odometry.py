@@ -25,7 +25,7 @@ from a2s_slam.pointcloud import icp_information, overlap, points_from_depth, tra
 
 class OdometryConfig(StrictModel):
     use_device_poses: bool = True  # phone (ARKit) poses as odometry where the capture has them
-    pixels_per_point: int = 4  # back-project every n-th pixel in each direction
+    target_points: int = 15000  # depth pixels are subsampled on a regular grid to about this many points
     min_range: float = 0.1  # m
     max_range: float = 5.0  # m: indoor RGB-D, not LiDAR
     voxel_size: float = 0.05  # m, KISS-ICP map voxel
@@ -35,10 +35,12 @@ class OdometryConfig(StrictModel):
     max_iterations: int = 10  # ICP iterations per frame
     keyframe_translation: float = 0.15  # m since the last keyframe
     keyframe_rotation_deg: float = 10.0
-    keyframe_min_overlap: float = 0.7  # fraction of voxels shared with the last keyframe
+    keyframe_min_overlap: float = 0.7  # fraction of voxels shared with the last keyframe ...
+    keyframe_overlap_voxel: float = 0.1  # m: ... at this voxel size (coarser than depth noise)
     point_sigma: float = 0.02  # m, std of one ICP residual, for the edge information
     effective_points: float = 3.0  # correspondences treated as independent: low, since odometry drifts more
     # than one pair's ICP fit says (on 7-Scenes, 3 gave ATE 5.5 cm where 100 gave 10 cm)
+    device_effective_points: float = 30.0  # the same for edges from the phone's poses (locally more precise)
 
 
 @dataclass
@@ -70,7 +72,9 @@ def kiss_icp(config: OdometryConfig) -> KissICP:
 
 def frame_points(frame: Frame, config: OdometryConfig) -> np.ndarray:
     """Camera-frame points of a frame's depth, subsampled and range-limited as odometry uses them."""
-    return points_from_depth(frame.depth, frame.K_depth, config.pixels_per_point, config.min_range, config.max_range)
+    h, w = frame.depth.shape
+    step = max(1, int(np.sqrt(h * w / config.target_points)))
+    return points_from_depth(frame.depth, frame.K_depth, step, config.min_range, config.max_range)
 
 
 def run_odometry(video: StoredVideo, config: OdometryConfig) -> Odometry:
@@ -91,7 +95,9 @@ def run_odometry(video: StoredVideo, config: OdometryConfig) -> Odometry:
             poses.append(T)
             if kf_points is None or _is_keyframe(poses[keyframes[-1]], T, kf_points, points, config):
                 if keyframes:
-                    edges.append(_edge(keyframes[-1], k, poses[keyframes[-1]], T, kf_points, points, config))
+                    effective = config.device_effective_points if use_device else config.effective_points
+                    edges.append(_edge(keyframes[-1], k, poses[keyframes[-1]], T, kf_points, points, config,
+                                       effective))
                 keyframes.append(k)
                 kf_points = points
             bar.advance(task)
@@ -106,11 +112,11 @@ def _is_keyframe(T_kf: np.ndarray, T: np.ndarray, kf_points, points, config: Odo
         return True
     if np.degrees(rotation_angle(T_kf_cam[:3, :3])) > config.keyframe_rotation_deg:
         return True
-    return overlap(transform(T_kf_cam, points), kf_points, config.voxel_size) < config.keyframe_min_overlap
+    return overlap(transform(T_kf_cam, points), kf_points, config.keyframe_overlap_voxel) < config.keyframe_min_overlap
 
 
-def _edge(i, j, T_i, T_j, points_i, points_j, config: OdometryConfig) -> OdometryEdge:
+def _edge(i, j, T_i, T_j, points_i, points_j, config: OdometryConfig, effective_points: float) -> OdometryEdge:
     T_ij = np.linalg.inv(T_i) @ T_j
     info, fitness = icp_information(points_i, points_j, T_ij, 3 * config.voxel_size, config.point_sigma,
-                                    config.effective_points)
+                                    effective_points)
     return OdometryEdge(i, j, T_ij, info, fitness)

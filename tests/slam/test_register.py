@@ -11,7 +11,8 @@ from conftest import RECORD3D, SEVENSCENES, link_slice, need
 from a2s_slam.capture import open_capture
 from a2s_slam.capture.ingest import IngestConfig, ingest
 from a2s_slam.capture.workspace import Workspace
-from a2s_slam.geometry import project_to_so3, rotation_angle
+from a2s_slam.evaluate import align, registration_errors
+from a2s_slam.geometry import project_to_so3
 from a2s_slam.pipeline import RegisterConfig, register
 from a2s_slam.registration_store import load_registration
 
@@ -50,13 +51,15 @@ def test_same_scene_videos_are_placed_within_bounds(registered):
     est = np.concatenate([regs[n].T_world_cam for n in ("walk", "day2")])
     gt = np.concatenate([ws.video(n).poses("reference") for n in ("walk", "day2")])
     assert np.isfinite(est).all()
-    # rotation from the orientations (positions of 4 s of hand-held motion constrain it poorly)
-    R = project_to_so3(sum(g[:3, :3] @ e[:3, :3].T for e, g in zip(est, gt)))
-    mu_e, mu_g = est[:, :3, 3].mean(0), gt[:, :3, 3].mean(0)
-    err = np.linalg.norm(est[:, :3, 3] @ R.T + (mu_g - R @ mu_e) - gt[:, :3, 3], axis=1)
-    assert np.sqrt((err**2).mean()) < 0.05, f"ATE {np.sqrt((err ** 2).mean()):.3f} m"
-    rot = [np.degrees(rotation_angle((R @ e[:3, :3]).T @ project_to_so3(g[:3, :3]))) for e, g in zip(est, gt)]
-    assert np.mean(rot) < 3.0
+    result = registration_errors(ws)  # the captures' own reference poses
+    assert result["frames"] == len(est)
+    assert result["ate_rmse_m"] < 0.05
+    assert all(v["rotation_deg"] < 3.0 for n, v in result["videos"].items() if n != "office")
+    assert result["videos"]["office"]["state"] == "unregistered"
+    # the evaluation itself, checked by hand: one rigid alignment, then position errors
+    A = np.asarray(result["alignment"])
+    err = np.linalg.norm(np.einsum("ij,njk->nik", A, est)[:, :3, 3] - gt[:, :3, 3], axis=1)
+    assert np.sqrt((err**2).mean()) == pytest.approx(result["ate_rmse_m"])
 
 
 def test_other_scene_is_reported_unregistered_with_a_reason(registered):
@@ -97,3 +100,20 @@ def test_second_session_reuses_everything_and_agrees(registered):
     assert again["timings_s"]["odometry"] < 0.5 * report["timings_s"]["odometry"]  # cached, not recomputed
     for name in ("walk", "day2"):
         np.testing.assert_allclose(load_registration(ws)[name].T_world_cam, first[name].T_world_cam, atol=1e-6)
+
+
+def test_alignment_recovers_a_known_rigid_transform():
+    rng = np.random.default_rng(1)
+    ref = np.stack([np.eye(4)] * 20)
+    for k in range(20):
+        ref[k, :3, :3] = gtsam_rot(rng.normal(size=3) * 0.3)
+        ref[k, :3, 3] = rng.normal(size=3)
+    A = np.eye(4)
+    A[:3, :3], A[:3, 3] = gtsam_rot([0.3, -1.0, 2.0]), [1.0, 2.0, -0.5]
+    est = np.einsum("ij,njk->nik", np.linalg.inv(A), ref)
+    np.testing.assert_allclose(align(est, ref), A, atol=1e-9)
+
+
+def gtsam_rot(w) -> np.ndarray:
+    import gtsam
+    return gtsam.Rot3.Expmap(np.asarray(w, dtype=float)).matrix()

@@ -1,0 +1,80 @@
+"""Registration accuracy against reference poses: ATE after one rigid alignment, per-video errors.
+
+Reference poses come from the workspace (captures that carry them, e.g. 7-Scenes pose files) or
+from a folder given by the user: ``<video>.txt`` in TUM format (``timestamp tx ty tz qx qy qz qw``,
+matched to the frames' source timestamps) or the synthetic world's ``<video>/ground_truth.npz``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from a2s_slam.capture.formats.tum import nearest, read_list
+from a2s_slam.capture.workspace import Workspace
+from a2s_slam.errors import A2SError
+from a2s_slam.geometry import pose_from_quat_trans, project_to_so3, rotation_angle
+from a2s_slam.registration_store import load_registration
+
+
+def align(est: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """The rigid transform A minimising sum |A est_k - ref_k| over camera poses: rotation from the
+    orientations (well conditioned even for short, straight paths), translation from the positions."""
+    R = project_to_so3(sum(r[:3, :3] @ e[:3, :3].T for e, r in zip(est, ref)))
+    A = np.eye(4)
+    A[:3, :3] = R
+    A[:3, 3] = (ref[:, :3, 3] - est[:, :3, 3] @ R.T).mean(0)
+    return A
+
+
+def reference_poses(ws: Workspace, name: str, folder: Path | None) -> np.ndarray:
+    """(N, 4, 4) reference T_world_cam for every stored frame of ``name`` (NaN where there is none)."""
+    video = ws.video(name)
+    if folder is None:
+        return video.poses("reference")
+    out = np.full((len(video), 4, 4), np.nan)
+    if (folder / name / "ground_truth.npz").is_file():
+        gt = np.load(folder / name / "ground_truth.npz")["T_world_cam"]
+        idx = video.source_indices
+        ok = idx < len(gt)
+        out[ok] = gt[idx[ok]]
+    elif (folder / f"{name}.txt").is_file():
+        rows = np.array(read_list(folder / f"{name}.txt", 8), dtype=np.float64)
+        j = nearest(video.timestamps, rows[:, 0], 0.02)
+        for k, r in enumerate(j):
+            if r >= 0:
+                out[k] = pose_from_quat_trans(rows[r, 4:8], rows[r, 1:4])
+    else:
+        raise A2SError(f"{folder}: no reference for video '{name}' (expected {name}.txt in TUM format or "
+                       f"{name}/ground_truth.npz)")
+    return out
+
+
+def registration_errors(ws: Workspace, folder: Path | None = None) -> dict:
+    """ATE RMSE (m) over every registered frame with a reference, after one alignment for all videos,
+    and each video's mean translation (m) and rotation (deg) error."""
+    regs = load_registration(ws)
+    est, ref, owner = [], [], []
+    for name, reg in regs.items():
+        if reg.state != "registered":
+            continue
+        r = reference_poses(ws, name, folder)
+        ok = np.isfinite(reg.T_world_cam).all(axis=(1, 2)) & np.isfinite(r).all(axis=(1, 2))
+        est.append(reg.T_world_cam[ok])
+        ref.append(r[ok])
+        owner += [name] * int(ok.sum())
+    if not owner:
+        raise A2SError(f"{ws.path}: no registered frame has a reference pose to compare with")
+    est, ref, owner = np.concatenate(est), np.concatenate(ref), np.array(owner)
+    A = align(est, ref)
+    aligned = np.einsum("ij,njk->nik", A, est)
+    trans = np.linalg.norm(aligned[:, :3, 3] - ref[:, :3, 3], axis=1)
+    rot = np.degrees([rotation_angle(a[:3, :3].T @ project_to_so3(r[:3, :3])) for a, r in zip(aligned, ref)])
+    videos = {n: {"frames": int((owner == n).sum()), "translation_m": float(trans[owner == n].mean()),
+                  "rotation_deg": float(rot[owner == n].mean())} for n in dict.fromkeys(owner)}
+    for name, reg in regs.items():
+        if reg.state != "registered":
+            videos[name] = {"frames": 0, "state": reg.state, "reason": reg.reason}
+    return {"ate_rmse_m": float(np.sqrt((trans**2).mean())), "frames": len(owner), "videos": videos,
+            "alignment": A.tolist()}

@@ -1,0 +1,150 @@
+"""Robust back end on the standard 3-D pose graphs, with random false loop closures added.
+
+For each graph in ../shared/data/posegraph-g2o: (a) baseline: plain LM (Gaussian noise on every
+edge, no GNC) on the clean graph; (b) for each fraction f, the clean graph plus round(f * number of
+loop edges) false loops, optimised with the default GraphConfig (robust LM, then GNC-TLS with the
+odometry, j = i + 1, as known inliers). False loops join uniformly random vertex pairs with
+|i - j| > 1, a uniformly random rotation, a translation uniform in the clean solution's bounding
+box (centred, +-half its extent) and the information of a randomly chosen true loop. Seeded.
+
+Cost ratio = cost of the clean graph's edges at the GNC solution / the same at the clean LM
+solution (GTSAM's error, 0.5 * sum of squared Mahalanobis errors). Both run in this process, so the
+time ratio GNC / clean LM is meaningful on a noisy machine. Also: incremental (iSAM2, the graph fed
+in four sessions by vertex id) against batch LM with the same kernel.
+
+    python bench/bench_graph.py                         # every graph, f = 0.1 and 0.3
+    python bench/bench_graph.py --graph parking-garage  # one graph; merges into the JSON
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+from a2s_slam.geometry import pose_from_quat_trans  # noqa: E402
+from a2s_slam.graph import Edge, GraphConfig, PoseGraph  # noqa: E402
+
+DATA = ROOT.parent / "shared" / "data" / "posegraph-g2o"
+OUT = ROOT / "bench" / "results" / "graph.json"
+GRAPHS = ["cubicle", "parking-garage", "sphere_bignoise_vertex3", "torus3D"]
+
+
+def add_false_loops(graph: PoseGraph, fraction: float, extent: np.ndarray, seed: int) -> list[int]:
+    rng = np.random.default_rng(seed)
+    loops = [e for e in graph.edges.values() if e.robust]
+    keys = sorted(graph.initial)
+    ids = []
+    for _ in range(round(fraction * len(loops))):
+        while True:
+            a, b = rng.choice(len(keys), 2, replace=False)
+            if abs(keys[a] - keys[b]) > 1:
+                break
+        q = rng.normal(size=4)
+        T = pose_from_quat_trans(q / np.linalg.norm(q), rng.uniform(-extent / 2, extent / 2))
+        info = loops[rng.integers(len(loops))].information
+        ids.append(graph.add_edge(Edge(int(keys[a]), int(keys[b]), T, info, kind="false", robust=True)))
+    return ids
+
+
+def pose_gap(a: dict, b: dict) -> tuple[float, float]:
+    """Largest rotation (rad) and translation (m) difference between two pose sets."""
+    rot = max(np.arccos(np.clip((np.trace(a[k][:3, :3].T @ b[k][:3, :3]) - 1) / 2, -1, 1)) for k in a)
+    return float(rot), float(max(np.linalg.norm(a[k][:3, 3] - b[k][:3, 3]) for k in a))
+
+
+def bench_graph(name: str, fractions: list[float], seed: int) -> dict:
+    path = DATA / f"{name}.g2o"
+    clean = PoseGraph.from_g2o(path, GraphConfig(gnc=False, robust_kernel="none"))
+    n_loops = sum(e.robust for e in clean.edges.values())
+    t = time.perf_counter()
+    base = clean.optimize()
+    t_lm = time.perf_counter() - t
+    clean_ids = sorted(clean.edges)
+    cost_clean = clean.cost(base.poses, clean_ids)
+    P = np.array([T[:3, 3] for T in base.poses.values()])
+    row = dict(vertices=len(clean.initial), edges=len(clean.edges), loops=n_loops, lm_cost=cost_clean,
+               lm_seconds=t_lm, lm_iterations=base.iterations, runs=[])
+    print(f"{name}: {row['vertices']} vertices, {row['edges']} edges; clean LM cost {cost_clean:.6g} in {t_lm:.2f} s",
+          flush=True)
+    for f in fractions:
+        graph = PoseGraph.from_g2o(path, GraphConfig())
+        false = set(add_false_loops(graph, f, P.max(0) - P.min(0), seed))
+        t = time.perf_counter()
+        res = graph.optimize()
+        t_gnc = time.perf_counter() - t
+        rejected = set(res.rejected)
+        run = dict(fraction=f, false_loops=len(false), flagged=len(rejected & false),
+                   recall=len(rejected & false) / max(len(false), 1), false_positives=len(rejected - false),
+                   cost_ratio=graph.cost(res.poses, clean_ids) / cost_clean, gnc_seconds=t_gnc,
+                   time_ratio=t_gnc / t_lm, scale=res.scale, chi2_threshold=res.chi2_threshold)
+        row["runs"].append(run)
+        print(f"  +{f:.0%} false loops ({len(false)}): flagged {run['flagged']} ({run['recall']:.1%}), "
+              f"{run['false_positives']} true edges rejected, cost ratio {run['cost_ratio']:.5f}, "
+              f"GNC {t_gnc:.1f} s = {run['time_ratio']:.1f}x LM", flush=True)
+    return row
+
+
+def bench_incremental(name: str, sessions: int = 4) -> dict:
+    """Feed the graph to iSAM2 in ``sessions`` chunks by vertex id; compare with batch LM (Cauchy)."""
+    full = PoseGraph.from_g2o(DATA / f"{name}.g2o", GraphConfig(gnc=False, estimate_scale=False))
+    t = time.perf_counter()
+    batch = full.optimize()
+    t_batch = time.perf_counter() - t
+    keys = sorted(full.initial)
+    inc = PoseGraph(full.config)
+    t_inc, per, added = 0.0, [], set()
+    for s in range(sessions):
+        hi = keys[min(len(keys) - 1, (s + 1) * len(keys) // sessions - 1)]
+        for k in keys:
+            if k <= hi and k not in inc.initial:
+                inc.add_pose(k, full.initial[k])
+        for i, e in full.edges.items():
+            if max(e.i, e.j) <= hi and i not in added:
+                inc.add_edge(e)
+                added.add(i)
+        t = time.perf_counter()
+        res = inc.update()
+        per.append(time.perf_counter() - t)
+        t_inc += per[-1]
+    rot, trans = pose_gap(res.poses, batch.poses)
+    out = dict(graph=name, sessions=sessions, batch_seconds=t_batch, isam2_seconds=per,
+               isam2_total_seconds=t_inc, max_rotation_gap_rad=rot, max_translation_gap_m=trans,
+               cost_batch=full.cost(batch.poses), cost_isam2=full.cost(res.poses))
+    print(f"incremental {name}: iSAM2 in {sessions} sessions {t_inc:.1f} s (last {per[-1]:.1f} s) vs batch "
+          f"{t_batch:.1f} s; max gap {rot:.2e} rad, {trans:.2e} m; cost {out['cost_isam2']:.6g} vs "
+          f"{out['cost_batch']:.6g}", flush=True)
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--graph", action="append", choices=GRAPHS, help="default: all")
+    ap.add_argument("--fractions", type=float, nargs="+", default=[0.1, 0.3])
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--incremental", default="parking-garage", help="graph for the iSAM2 check ('' to skip)")
+    args = ap.parse_args()
+    results = json.loads(OUT.read_text()) if OUT.exists() else {}
+    results.setdefault("graphs", {})
+    for name in args.graph or GRAPHS:
+        results["graphs"][name] = bench_graph(name, args.fractions, args.seed)
+        results["graphs"][name]["command"] = f"python bench/bench_graph.py --graph {name}"
+    if args.incremental:
+        results["incremental"] = bench_incremental(args.incremental)
+    results["machine"] = dict(python=platform.python_version(), processor=platform.processor(),
+                              cpus=__import__("os").cpu_count())
+    OUT.parent.mkdir(parents=True, exist_ok=True)
+    tmp = OUT.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(results, indent=2))
+    tmp.replace(OUT)
+
+
+if __name__ == "__main__":
+    main()

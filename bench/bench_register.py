@@ -1,0 +1,89 @@
+"""Registration of 7-Scenes RedKitchen cut into 4 videos, against its ground truth.
+
+The 500 frames (every 2nd of 0-998) are cut into 4 contiguous videos of 125 source frames
+(symlinks; the pose files are read only as reference poses, never by the pipeline), ingested at
+10 fps and registered with the default config. Beside it, in the same run, the baseline "odometry
+alone": each video's own odometry started at the identity (what the videos give without
+registration), evaluated the same way (one rigid alignment of all frames to the ground truth).
+
+    python bench/bench_register.py     # writes bench/results/register_7scenes.json
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import resource
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+from a2s_slam.capture import open_capture  # noqa: E402
+from a2s_slam.capture.ingest import IngestConfig, ingest  # noqa: E402
+from a2s_slam.capture.workspace import Workspace  # noqa: E402
+from a2s_slam.evaluate import align, registration_errors  # noqa: E402
+from a2s_slam.log import setup_logging  # noqa: E402
+from a2s_slam.pipeline import RegisterConfig, register  # noqa: E402
+from a2s_slam.registration_store import load_registration  # noqa: E402
+
+DATA = ROOT.parent / "shared" / "data" / "7scenes-redkitchen"
+WORK = ROOT / "bench" / "work" / "register-7scenes"
+
+
+def cut_videos() -> list[Path]:
+    videos = []
+    for v in range(4):
+        d = WORK / "captures" / f"kitchen{v}"
+        d.mkdir(parents=True)
+        os.symlink(DATA / "camera-intrinsics.txt", d / "camera-intrinsics.txt")
+        for n in range(250 * v, 250 * v + 250, 2):
+            for k in ("color.jpg", "depth.png", "pose.txt"):
+                os.symlink(DATA / f"frame-{n:06d}.{k}", d / f"frame-{n:06d}.{k}")
+        videos.append(d)
+    return videos
+
+
+def odometry_alone(ws: Workspace) -> dict:
+    """ATE of the videos' own odometry, each started at the identity, after one rigid alignment."""
+    est, ref = [], []
+    for name, reg in load_registration(ws).items():
+        cache = sorted((ws.path / "registration" / "cache").glob(f"odometry-{name}-*.npz"))[-1]
+        est.append(np.load(cache)["T"])
+        ref.append(ws.video(name).poses("reference"))
+    est, ref = np.concatenate(est), np.concatenate(ref)
+    aligned = np.einsum("ij,njk->nik", align(est, ref), est)
+    err = np.linalg.norm(aligned[:, :3, 3] - ref[:, :3, 3], axis=1)
+    return {"ate_rmse_m": float(np.sqrt((err**2).mean())), "frames": len(err)}
+
+
+def main():
+    setup_logging()
+    shutil.rmtree(WORK, ignore_errors=True)
+    ws = Workspace(WORK / "ws", create=True)
+    for path in cut_videos():
+        ingest(ws, open_capture(path), path.name, IngestConfig())
+    t = time.perf_counter()
+    report = register(ws, RegisterConfig(walkthrough="kitchen0"))
+    seconds = time.perf_counter() - t
+    ours = registration_errors(ws)
+    result = {"videos": 4, "frames": report["frames"], "register_s": seconds,
+              "frames_per_second": report["frames"] / seconds, "timings_s": report["timings_s"],
+              "edges": report["edges"] | {"verification_failures": None}, "ours": ours,
+              "odometry_alone": odometry_alone(ws),
+              "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+    out = ROOT / "bench" / "results" / "register_7scenes.json"
+    out.write_text(json.dumps(result, indent=2))
+    print(f"ours: ATE {100 * ours['ate_rmse_m']:.1f} cm; odometry alone: "
+          f"{100 * result['odometry_alone']['ate_rmse_m']:.1f} cm; {result['frames_per_second']:.1f} frames/s")
+    for n, v in ours["videos"].items():
+        print(f"  {n}: {100 * v.get('translation_m', float('nan')):.1f} cm, {v.get('rotation_deg', float('nan')):.2f} deg")
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()

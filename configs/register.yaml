@@ -1,0 +1,67 @@
+# a2s-register (a2s_slam.pipeline.RegisterConfig): every key with its default; see docs/registration.md
+walkthrough: null
+odometry:
+  use_device_poses: true
+  target_points: 15000
+  min_range: 0.1
+  max_range: 5.0
+  voxel_size: 0.05
+  max_points_per_voxel: 20
+  initial_threshold: 0.1
+  min_motion: 0.01
+  max_iterations: 10
+  keyframe_translation: 0.15
+  keyframe_rotation_deg: 10.0
+  keyframe_min_overlap: 0.7
+  keyframe_overlap_voxel: 0.1
+  point_sigma: 0.02
+  effective_points: 3.0
+  device_effective_points: 30.0
+features:
+  backend: xfeat
+  max_keypoints: 1024
+  width: 320
+  detection_threshold: 0.05
+loops:
+  retrieval_top_k: 5
+  retrieval_top_k_same_video: 2
+  min_similarity: 0.8
+  proximity_radius: 0.5
+  proximity_angle_deg: 45.0
+  proximity_top_k: 2
+  min_frame_gap: 30
+  min_cossim: 0.82
+  min_matches: 40
+  pnp_reprojection_px: 4.0
+  min_pnp_inliers: 30
+  icp_voxel: 0.03
+  icp_max_distance: 0.06
+  min_icp_fitness: 0.5
+  max_icp_rmse: 0.03
+  max_icp_correction: 0.25
+  point_sigma: 0.02
+  effective_points: 100.0
+graph:
+  gnc: true
+  loss: tls
+  inlier_chi2_prob: 0.99
+  estimate_scale: true
+  robust_kernel: cauchy
+  robust_k: 4.1
+  reject_weight: 0.5
+  max_iterations: 100
+  gnc_max_iterations: 100
+  gnc_scheduler: superlinear
+  gnc_mu_step: 1.4
+  gnc_inner_iterations: 10
+  gnc_inner_tol: 0.001
+  relative_error_tol: 1.0e-05
+  anchor_sigma: 1.0e-06
+floor:
+  enabled: true
+  voxel: 0.05
+  distance: 0.02
+  max_tilt_deg: 30.0
+  min_fraction: 0.03
+  max_planes: 6
+
