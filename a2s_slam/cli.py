@@ -189,7 +189,8 @@ def evaluate_main(argv=None):
     if args.json:
         print(json.dumps(result, indent=2))
         return
-    out.print(f"ATE RMSE {100 * result['ate_rmse_m']:.1f} cm over {result['frames']} frames")
+    out.print(f"ATE RMSE {100 * result['ate_rmse_m']:.1f} cm over {result['frames']} frames; our z axis "
+              f"{result['up_tilt_deg']:.2f} deg and our z = 0 {100 * result['z_offset_m']:.1f} cm from the reference's")
     for name, v in result["videos"].items():
         out.print(f"  {name}: " + (f"{100 * v['translation_m']:.1f} cm, {v['rotation_deg']:.2f} deg" if v["frames"]
                                    else f"{v['state']} ({v['reason']})"), highlight=False, soft_wrap=True)

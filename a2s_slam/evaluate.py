@@ -76,5 +76,7 @@ def registration_errors(ws: Workspace, folder: Path | None = None) -> dict:
     for name, reg in regs.items():
         if reg.state != "registered":
             videos[name] = {"frames": 0, "state": reg.state, "reason": reg.reason}
+    # How far our z axis (up) and floor height are from the reference's (meaningful for z-up references)
+    tilt = float(np.degrees(np.arccos(np.clip(A[2, 2], -1, 1))))
     return {"ate_rmse_m": float(np.sqrt((trans**2).mean())), "frames": len(owner), "videos": videos,
-            "alignment": A.tolist()}
+            "alignment": A.tolist(), "up_tilt_deg": tilt, "z_offset_m": float(A[2, 3])}

@@ -19,6 +19,7 @@ class FeatureConfig(StrictModel):
     max_keypoints: int = 1024
     width: int = 320  # images are resized to this width for extraction (speed on a CPU; small images upscaled)
     detection_threshold: float = 0.05
+    torch_threads: int = 1  # XFeat on one thread: on 2 cores with one busy, 2 threads were 40x slower
 
 
 @dataclass
@@ -54,6 +55,7 @@ def global_descriptor(keypoints: np.ndarray, descriptors: np.ndarray, scores: np
 def extract(rgb: np.ndarray, config: FeatureConfig) -> Features:
     if config.backend != "xfeat":
         raise ValueError(f"feature backend {config.backend!r} is not available; use 'xfeat'")
+    torch.set_num_threads(config.torch_threads)
     net = _xfeat(config.max_keypoints, config.detection_threshold)
     x = torch.from_numpy(np.array(rgb)).permute(2, 0, 1)[None].float() / 255.0
     scale = config.width / rgb.shape[1]

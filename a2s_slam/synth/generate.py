@@ -162,7 +162,7 @@ def render_frames(v: VideoPlan, track: dict, scene: Scene, body, preset: Preset,
 
 def ground_truth(v: VideoPlan, track: dict, labels: dict, scene: Scene, body, preset: Preset,
                  K_rgb, K_depth, light) -> dict:
-    """Everything the ground-truth file holds (see docs/formats-synthetic.md)."""
+    """Everything the ground-truth file holds (see docs/formats.md, "The synthetic world")."""
     n = v.frames
     gt = {
         "timestamps": np.arange(n) / preset.fps,
