@@ -108,16 +108,18 @@ def status_main(argv=None):
         return
     from rich.table import Table
     t = Table(title=f"videos in {status['workspace']}")
-    for c in ("video", "state", "format", "frames", "bad", "rate (fps)", "device poses", "reference poses",
-              "registration"):
+    for c in ("video", "state", "format", "frames", "bad", "fps (source -> working)", "device poses",
+              "reference poses", "registration"):
         t.add_column(c)
     for v in status["videos"]:
         state = v["state"] if v["state"] == "ingested" else "[yellow]partial: run a2s-ingest again[/]"
         t.add_row(v["name"], state, v["format"], f"{v['frames']}/{v['selected'] or '?'}", str(len(v["bad_frames"])),
                   f"{v['source_fps']:.1f} -> {v['fps'] or 'all'}", str(v["device_poses"]), str(v["reference_poses"]),
-                  v["registration"])
+                  v["registration"].split(":")[0])
     out.print(t)
     for v in status["videos"]:
+        if ":" in v["registration"]:
+            out.print(f"  {v['name']} {v['registration']}", highlight=False, soft_wrap=True)
         for b in v["bad_frames"][:10]:
             out.print(f"  {v['name']} frame {b['idx']} skipped: {b['file']}: {b['reason']}", highlight=False, soft_wrap=True)
         if len(v["bad_frames"]) > 10:

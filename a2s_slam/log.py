@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import sys
 from pathlib import Path
 
 from rich.console import Console
@@ -10,8 +11,9 @@ from rich.logging import RichHandler
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 log = logging.getLogger("a2s")
-console = Console(stderr=True)  # logs, progress and errors
-out = Console()  # a command's results (tables), on stdout
+# Piped or logged output (CI, `| tee`) gets 140 columns instead of rich's 80, so tables stay readable.
+console = Console(stderr=True, width=None if sys.stderr.isatty() else 140)  # logs, progress and errors
+out = Console(width=None if sys.stdout.isatty() else 140)  # a command's results (tables), on stdout
 
 
 def setup_logging(verbose: bool = False) -> None:

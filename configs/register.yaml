@@ -22,9 +22,11 @@ features:
   max_keypoints: 1024
   width: 320
   detection_threshold: 0.05
+  torch_threads: 1
 loops:
-  retrieval_top_k: 5
-  retrieval_top_k_same_video: 2
+  proposer_stride: 2
+  retrieval_top_k: 3
+  retrieval_top_k_same_video: 1
   min_similarity: 0.8
   proximity_radius: 0.5
   proximity_angle_deg: 45.0
@@ -34,8 +36,9 @@ loops:
   min_matches: 40
   pnp_reprojection_px: 4.0
   min_pnp_inliers: 30
-  icp_voxel: 0.03
-  icp_max_distance: 0.06
+  icp_voxel: 0.04
+  icp_max_distance: 0.08
+  icp_iterations: 20
   min_icp_fitness: 0.5
   max_icp_rmse: 0.03
   max_icp_correction: 0.25
@@ -50,7 +53,8 @@ graph:
   robust_k: 4.1
   reject_weight: 0.5
   max_iterations: 100
-  gnc_max_iterations: 100
+  gnc_max_iterations: 30
+  gnc_cost_tol: 0.0001
   gnc_scheduler: superlinear
   gnc_mu_step: 1.4
   gnc_inner_iterations: 10
@@ -64,4 +68,3 @@ floor:
   max_tilt_deg: 30.0
   min_fraction: 0.03
   max_planes: 6
-

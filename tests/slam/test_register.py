@@ -117,3 +117,11 @@ def test_alignment_recovers_a_known_rigid_transform():
 def gtsam_rot(w) -> np.ndarray:
     import gtsam
     return gtsam.Rot3.Expmap(np.asarray(w, dtype=float)).matrix()
+
+
+def test_shipped_register_config_is_the_default():
+    from pathlib import Path
+
+    from a2s_slam.config import load_config
+    shipped = Path(__file__).resolve().parents[2] / "configs" / "register.yaml"
+    assert load_config(RegisterConfig, shipped) == RegisterConfig()
