@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import sys
 import time
@@ -136,15 +137,19 @@ def main() -> None:
     for name in args.graph or GRAPHS:
         results["graphs"][name] = bench_graph(name, args.fractions, args.seed)
         results["graphs"][name]["command"] = f"python bench/bench_graph.py --graph {name}"
+        save(results)  # after every graph: the big ones take many minutes
     if args.incremental:
         results["incremental"] = bench_incremental(args.incremental)
+        save(results)
+
+
+def save(results: dict) -> None:
     results["machine"] = dict(python=platform.python_version(), processor=platform.processor(),
-                              cpus=__import__("os").cpu_count())
+                              cpus=os.cpu_count())
     OUT.parent.mkdir(parents=True, exist_ok=True)
     tmp = OUT.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(results, indent=2))
     tmp.replace(OUT)
-
 
 if __name__ == "__main__":
     main()
