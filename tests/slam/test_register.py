@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -125,3 +127,18 @@ def test_shipped_register_config_is_the_default():
     from a2s_slam.config import load_config
     shipped = Path(__file__).resolve().parents[2] / "configs" / "register.yaml"
     assert load_config(RegisterConfig, shipped) == RegisterConfig()
+
+
+def test_adding_a_video_later_equals_registering_all_at_once(registered, tmp_path):
+    batch_ws, _ = registered
+    ws = Workspace(tmp_path / "ws", create=True)
+    for name in ("walk", "day2", "office"):  # same sources as the batch workspace, in the same order
+        source = ws.path.parent / name
+        shutil.copytree(Path(batch_ws.video_row(name, "complete")["source"]), source, symlinks=True)
+        ingest(ws, open_capture(source), name, IngestConfig())
+        first_session = register(ws, RegisterConfig(walkthrough="walk"))
+    assert set(first_session["videos"]) == {"walk", "day2", "office"}
+    batch, incremental = load_registration(batch_ws), load_registration(ws)
+    for name in ("walk", "day2"):
+        np.testing.assert_allclose(incremental[name].T_world_cam, batch[name].T_world_cam, atol=1e-6)
+    assert incremental["office"].state == batch["office"].state == "unregistered"
