@@ -45,8 +45,14 @@ demo: system-deps $(STAMP)
 	@echo "  rerun recordings: $(DEMO)/workspace/recordings/registration.rrd and captures.rrd"
 	@echo "  open one with:    $(BIN)/a2s-view $(DEMO)/workspace/recordings/registration.rrd"
 
+# The benchmarks that take minutes; the long ones (synthetic month, the big g2o graphs) are run by hand:
+# `bench/bench_synth.py --only-month`, `bench/bench_graph.py` (see BENCHMARKS.md).
 bench: system-deps $(STAMP)
 	$(BIN)/python bench/bench_ingest.py
+	$(BIN)/python bench/bench_synth.py --skip-month
+	$(BIN)/python bench/bench_register.py
+	$(BIN)/python bench/bench_register_record3d.py
+	$(BIN)/python bench/bench_graph.py --graph parking-garage
 
 clean-demo:
 	rm -rf $(DEMO)
