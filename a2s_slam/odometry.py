@@ -20,7 +20,7 @@ from a2s_slam.capture.workspace import StoredVideo
 from a2s_slam.config import StrictModel
 from a2s_slam.geometry import rotation_angle
 from a2s_slam.log import progress
-from a2s_slam.pointcloud import icp_information, overlap, points_from_depth, transform
+from a2s_slam.pointcloud import icp_information, overlap, points_from_depth, refine_point_to_plane, transform
 
 
 class OdometryConfig(StrictModel):
@@ -40,6 +40,7 @@ class OdometryConfig(StrictModel):
     point_sigma: float = 0.02  # m, std of one ICP residual, for the edge information
     effective_points: float = 3.0  # correspondences treated as independent: low, since odometry drifts more
     # than one pair's ICP fit says (on 7-Scenes, 3 gave ATE 5.5 cm where 100 gave 10 cm)
+    refine_edges: bool = False  # refine each keyframe-to-keyframe pose with point-to-plane ICP
     device_effective_points: float = 30.0  # the same for edges from the phone's poses (locally more precise)
 
 
@@ -117,6 +118,8 @@ def _is_keyframe(T_kf: np.ndarray, T: np.ndarray, kf_points, points, config: Odo
 
 def _edge(i, j, T_i, T_j, points_i, points_j, config: OdometryConfig, effective_points: float) -> OdometryEdge:
     T_ij = np.linalg.inv(T_i) @ T_j
+    if config.refine_edges:
+        T_ij = refine_point_to_plane(points_i, points_j, T_ij, config.voxel_size / 2, 2 * config.voxel_size)
     info, fitness = icp_information(points_i, points_j, T_ij, 3 * config.voxel_size, config.point_sigma,
                                     effective_points)
     return OdometryEdge(i, j, T_ij, info, fitness)

@@ -67,3 +67,15 @@ def icp_information(points_i: np.ndarray, points_j: np.ndarray, T_ij: np.ndarray
         info_left = info_left * (effective_points / len(fit.correspondence_set))
     A = adjoint(T_ij)
     return A.T @ info_left @ A / point_sigma**2, float(fit.fitness)
+
+
+def refine_point_to_plane(points_i: np.ndarray, points_j: np.ndarray, T_ij: np.ndarray, voxel: float,
+                          max_distance: float, iterations: int = 30) -> np.ndarray:
+    """``T_ij`` (pose of j in i) refined by Open3D point-to-plane ICP of points_j onto points_i."""
+    target = o3d_cloud(points_i).voxel_down_sample(voxel)
+    source = o3d_cloud(points_j).voxel_down_sample(voxel)
+    target.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3 * voxel, max_nn=30))
+    result = o3d.pipelines.registration.registration_icp(
+        source, target, max_distance, T_ij, o3d.pipelines.registration.TransformationEstimationPointToPlane(),
+        o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=iterations))
+    return np.asarray(result.transformation)

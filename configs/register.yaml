@@ -16,6 +16,7 @@ odometry:
   keyframe_overlap_voxel: 0.1
   point_sigma: 0.02
   effective_points: 3.0
+  refine_edges: false
   device_effective_points: 30.0
 features:
   backend: xfeat
