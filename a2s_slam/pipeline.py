@@ -14,6 +14,7 @@ import io
 import json
 import time
 from collections import Counter, deque
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -78,14 +79,14 @@ def register(ws: Workspace, config: RegisterConfig) -> dict:
     return report
 
 
+@contextmanager
 def _timed(timings: dict, step: str):
-    class _T:
-        def __enter__(self):
-            self.t = time.perf_counter()
-
-        def __exit__(self, *exc):
-            timings[step] = timings.get(step, 0.0) + time.perf_counter() - self.t
-    return _T()
+    """Add the time spent in the block to ``timings[step]``."""
+    t = time.perf_counter()
+    try:
+        yield
+    finally:
+        timings[step] = timings.get(step, 0.0) + time.perf_counter() - t
 
 
 def _register(ws: Workspace, names: list[str], walkthrough: str, config: RegisterConfig, timings: dict) -> dict:
@@ -129,7 +130,7 @@ def graph_in_scene_frame(graph: PoseGraph, result, T_scene_world: np.ndarray) ->
 
 
 # ---- per-video steps ------------------------------------------------------------------------------
-def _cache_name(ws: Workspace, kind: str, name: str, checksum: str, config: StrictModel) -> str:
+def _cache_name(kind: str, name: str, checksum: str, config: StrictModel) -> str:
     return f"registration/cache/{kind}-{name}-{checksum[:12]}-{config_hash(config)}.npz"
 
 
@@ -140,7 +141,7 @@ def _save_npz(ws: Workspace, rel: str, **arrays) -> None:
 
 
 def cached_odometry(ws: Workspace, video: StoredVideo, checksum: str, config: OdometryConfig) -> Odometry:
-    rel = _cache_name(ws, "odometry", video.name, checksum, config)
+    rel = _cache_name("odometry", video.name, checksum, config)
     if (ws.path / rel).is_file():
         d = np.load(ws.path / rel)
         edges = [OdometryEdge(int(i), int(j), T, info, float(f))
@@ -156,7 +157,7 @@ def cached_odometry(ws: Workspace, video: StoredVideo, checksum: str, config: Od
 
 
 def cached_keyframes(ws, video, checksum, odometry: Odometry, number: int, config: RegisterConfig) -> list[Keyframe]:
-    rel = _cache_name(ws, "features", video.name, checksum, config.features)
+    rel = _cache_name("features", video.name, checksum, config.features)
     cached = dict(np.load(ws.path / rel)) if (ws.path / rel).is_file() else {}
     out, new = [], {}
     with progress() as bar:
