@@ -2,29 +2,12 @@
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 
 import numpy as np
 import pytest
-from PIL import Image
-
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
-RECORD3D = DATA / "record3d-dance"
-SEVENSCENES = DATA / "7scenes-redkitchen"
-
-
-def need(path: Path) -> Path:
-    if not path.exists():
-        pytest.skip(f"real data not found at {path} (the shared data folder sits beside the repository)")
-    return path
-
-
-def link_slice(src_files: list[Path], dst: Path) -> None:
-    dst.mkdir(parents=True, exist_ok=True)
-    for f in src_files:
-        os.symlink(f, dst / f.name)
+from support import RECORD3D, SEVENSCENES, link_slice, need, ramp_rgb, write_png16, write_rgb
 
 
 @pytest.fixture
@@ -49,21 +32,6 @@ def sevenscenes_slice(tmp_path) -> Path:
     return out
 
 
-def write_png16(path: Path, depth_units: np.ndarray) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    Image.fromarray(depth_units.astype(np.uint16)).save(path)
-
-
-def write_rgb(path: Path, rgb: np.ndarray) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    Image.fromarray(rgb).save(path)
-
-
-def ramp_rgb(i: int, h: int = 24, w: int = 32) -> np.ndarray:
-    y, x = np.mgrid[:h, :w]
-    return np.stack([(x * 8 + i) % 256, (y * 8) % 256, np.full_like(x, 10 * i % 256)], -1).astype(np.uint8)
-
-
 @pytest.fixture
 def generic_folder(tmp_path) -> Path:
     """A generic capture: 12 frames at 30 fps, depth as png millimetres (frame i at 1 m + i cm)."""
@@ -73,7 +41,3 @@ def generic_folder(tmp_path) -> Path:
         write_png16(out / "depth" / f"{i:04d}.png", np.full((24, 32), 1000 + 10 * i))
     (out / "intrinsics.yaml").write_text("fx: 30\nfy: 31\ncx: 15.5\ncy: 11.5\nfps: 30\n")
     return out
-
-
-def write_json(path: Path, obj) -> None:
-    path.write_text(json.dumps(obj))

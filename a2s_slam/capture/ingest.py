@@ -54,10 +54,12 @@ def ingest(ws: Workspace, source: CaptureSource, name: str, config: IngestConfig
     with ws.writing():
         ws.mark_dead_runs()
         chash = config_hash(config)
-        version = {"checksum": checksum, "config_hash": chash}
+        # A version is the source plus what changes the stored frames (the rate), not commit_every.
+        version = {"checksum": checksum, "config_hash": config_hash(IngestConfig(fps=config.fps))}
         if (done := ws.video_row(name, "complete", **version)) is not None:
-            log.info(f"{name}: already ingested from this source with this config; nothing to do")
-            return IngestResult(name, "unchanged", done["n_selected"], _count_bad(ws, done["id"]), time.time() - t0)
+            log.info(f"{name}: already ingested from this source at this rate; nothing to do")
+            n = ws.db.execute("SELECT COUNT(*) FROM frames WHERE video_id = ?", (done["id"],)).fetchone()[0]
+            return IngestResult(name, "unchanged", n, _count_bad(ws, done["id"]), time.time() - t0)
         row, resumed = _open_version(ws, source, name, version, config)
         run_id = ws.start_run("ingest", name, dump(config), chash, checksum)
         try:

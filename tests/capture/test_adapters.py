@@ -9,7 +9,7 @@ import gtsam
 import liblzfse
 import numpy as np
 import pytest
-from conftest import RECORD3D, need, ramp_rgb, write_png16, write_rgb
+from support import RECORD3D, need, ramp_rgb, write_png16, write_rgb
 
 from a2s_slam.capture import open_capture
 

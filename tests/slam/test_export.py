@@ -13,7 +13,7 @@ import numpy as np
 import open3d as o3d
 import pycolmap
 import pytest
-from conftest import SEVENSCENES, link_slice, need, ramp_rgb, write_png16, write_rgb
+from support import SEVENSCENES, link_slice, need, ramp_rgb, write_png16, write_rgb
 from PIL import Image
 
 from a2s_slam.capture import open_capture
