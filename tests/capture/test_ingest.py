@@ -61,7 +61,9 @@ def test_reingest_is_a_noop_and_a_changed_source_replaces_the_old(generic_folder
     assert (first.status, first.n_frames) == ("ingested", 12)
     old_dir = ws.video_row("g", "complete")["dir"]
     again = ingest(ws, open_capture(generic_folder), "g", IngestConfig(fps=0))
-    assert again.status == "unchanged"
+    assert (again.status, again.n_frames) == ("unchanged", 12)
+    batching = ingest(ws, open_capture(generic_folder), "g", IngestConfig(fps=0, commit_every=3))
+    assert batching.status == "unchanged"  # transaction size does not change what is stored
     assert ws.db.execute("SELECT COUNT(*) FROM runs WHERE stage = 'ingest'").fetchone()[0] == 1
     write_png16(generic_folder / "depth" / "0003.png", np.full((24, 32), 777))  # the user edits one frame
     changed = ingest(ws, open_capture(generic_folder), "g", IngestConfig(fps=0))
