@@ -63,6 +63,25 @@ def odometry_alone(ws: Workspace) -> dict:
     return {"ate_rmse_m": float(np.sqrt((err**2).mean())), "frames": len(err)}
 
 
+def evo_cross_check(ws: Workspace) -> dict | None:
+    """The same ATE computed by the `evo` package (Umeyama alignment of positions, no scale), if installed."""
+    try:
+        from evo.core import metrics
+        from evo.core.trajectory import PosePath3D
+    except ImportError:
+        return None
+    regs = load_registration(ws)
+    est = np.concatenate([r.T_world_cam for r in regs.values() if r.state == "registered"])
+    ref = np.concatenate([ws.video(n).poses("reference") for n, r in regs.items() if r.state == "registered"])
+    ok = np.isfinite(est).all(axis=(1, 2)) & np.isfinite(ref).all(axis=(1, 2))
+    ref_path = PosePath3D(poses_se3=list(ref[ok]))
+    est_path = PosePath3D(poses_se3=list(est[ok]))
+    est_path.align(ref_path)
+    ape = metrics.APE(metrics.PoseRelation.translation_part)
+    ape.process_data((ref_path, est_path))
+    return {"ate_rmse_m": float(ape.get_statistic(metrics.StatisticsType.rmse)), "alignment": "umeyama positions"}
+
+
 def main():
     import argparse
     p = argparse.ArgumentParser()
@@ -82,12 +101,14 @@ def main():
     result = {"overrides": args.overrides, "videos": 4, "frames": report["frames"], "register_s": seconds,
               "frames_per_second": report["frames"] / seconds, "timings_s": report["timings_s"],
               "edges": report["edges"] | {"verification_failures": None}, "ours": ours,
-              "odometry_alone": odometry_alone(ws),
+              "odometry_alone": odometry_alone(ws), "evo": evo_cross_check(ws),
               "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
     out = ROOT / "bench" / "results" / f"register_7scenes{'-' + args.tag if args.tag else ''}.json"
     out.write_text(json.dumps(result, indent=2))
     print(f"ours: ATE {100 * ours['ate_rmse_m']:.1f} cm; odometry alone: "
           f"{100 * result['odometry_alone']['ate_rmse_m']:.1f} cm; {result['frames_per_second']:.1f} frames/s")
+    if result["evo"] is not None:
+        print(f"evo cross-check (Umeyama on positions): ATE {100 * result['evo']['ate_rmse_m']:.1f} cm")
     for n, v in ours["videos"].items():
         print(f"  {n}: {100 * v.get('translation_m', float('nan')):.1f} cm, {v.get('rotation_deg', float('nan')):.2f} deg")
     print(f"wrote {out}")
