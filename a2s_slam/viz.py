@@ -40,10 +40,8 @@ def record_captures(ws: Workspace, out: Path, image_every: int = 5) -> Path:
                 rec.set_time("time", duration=frame.timestamp)
                 if ok[i]:
                     T = poses[i]
-                    rec.log(f"{base}/camera", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
-                h, w = frame.depth.shape
-                rec.log(f"{base}/camera/depth", rr.Pinhole(image_from_camera=frame.K_depth, resolution=[w, h],
-                                                           camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=0.2))
+                    rec.log(f"{base}/camera", _transform(T))
+                rec.log(f"{base}/camera/depth", _pinhole(frame.K_depth, frame.depth.shape, 0.2))
                 rec.log(f"{base}/camera/depth", rr.DepthImage(frame.depth, meter=1.0))
                 rec.log(f"{base}/rgb", rr.Image(frame.rgb).compress(jpeg_quality=80))
             bar.advance(task)
@@ -63,7 +61,7 @@ def record_registration(ws: Workspace, out: Path, points_every: int = 8) -> Path
     colour, the pose graph's edges by type (odometry grey, accepted loops green, rejected loops red),
     and each video's frames over its ``time`` timeline."""
     from a2s_slam.graph import PoseGraph
-    from a2s_slam.pointcloud import points_from_depth, transform
+    from a2s_slam.pointcloud import points_from_depth
     from a2s_slam.registration_store import graph_files, load_registration
 
     regs = load_registration(ws)
@@ -88,25 +86,33 @@ def record_registration(ws: Workspace, out: Path, points_every: int = 8) -> Path
             ok = np.isfinite(reg.T_world_cam).all(axis=(1, 2))
             rec.log(f"{base}/trajectory", rr.LineStrips3D([reg.T_world_cam[ok, :3, 3]], colors=[color]), static=True)
             for k in reg.keyframes.tolist():
-                frame, T = video.read(k), reg.T_world_cam[k]
-                pts = transform(T, points_from_depth(frame.depth, frame.K_depth, points_every, 0.1, 5.0))
-                rec.log(f"{base}/keyframes/{k}/points", rr.Points3D(pts, colors=color, radii=0.005), static=True)
-                rec.log(f"{base}/keyframes/{k}", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]), static=True)
-                h, w = frame.depth.shape
-                rec.log(f"{base}/keyframes/{k}/cam", rr.Pinhole(image_from_camera=frame.K_depth, resolution=[w, h],
-                                                                 camera_xyz=rr.ViewCoordinates.RDF,
-                                                                 image_plane_distance=0.1, color=color), static=True)
+                frame = video.read(k)
+                points_cam = points_from_depth(frame.depth, frame.K_depth, points_every, 0.1, 5.0)
+                # camera-frame points under the keyframe's transform: rerun places them in the scene
+                rec.log(f"{base}/keyframes/{k}", _transform(reg.T_world_cam[k]), static=True)
+                rec.log(f"{base}/keyframes/{k}/points", rr.Points3D(points_cam, colors=color, radii=0.005),
+                        static=True)
+                rec.log(f"{base}/keyframes/{k}/cam", _pinhole(frame.K_depth, frame.depth.shape, 0.1, color=color),
+                        static=True)
             for k in np.flatnonzero(ok)[::5].tolist():
                 frame = video.read(k)
                 rec.set_time("time", duration=frame.timestamp)
-                T = reg.T_world_cam[k]
-                rec.log(f"{base}/camera", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
-                rec.log(f"{base}/camera/image", rr.Pinhole(image_from_camera=frame.K_rgb,
-                                                           resolution=[frame.rgb.shape[1], frame.rgb.shape[0]],
-                                                           camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=0.2))
+                rec.log(f"{base}/camera", _transform(reg.T_world_cam[k]))
+                rec.log(f"{base}/camera/image", _pinhole(frame.K_rgb, frame.rgb.shape[:2], 0.2))
                 rec.log(f"{base}/camera/image", rr.Image(frame.rgb).compress(jpeg_quality=75))
             bar.advance(task)
     return _save(rec, out)
+
+
+def _transform(T: np.ndarray) -> rr.Transform3D:
+    """A T_world_cam (or any parent-from-child pose) as rerun's transform of a child entity."""
+    return rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3])
+
+
+def _pinhole(K: np.ndarray, shape_hw, image_plane_distance: float, **kw) -> rr.Pinhole:
+    """A camera with OpenCV axes (x right, y down, z forward) for an image of ``shape_hw``."""
+    return rr.Pinhole(image_from_camera=K, resolution=[shape_hw[1], shape_hw[0]], camera_xyz=rr.ViewCoordinates.RDF,
+                      image_plane_distance=image_plane_distance, **kw)
 
 
 def _save(rec: rr.RecordingStream, out: Path) -> Path:

@@ -142,3 +142,17 @@ def test_adding_a_video_later_equals_registering_all_at_once(registered, tmp_pat
     for name in ("walk", "day2"):
         np.testing.assert_allclose(incremental[name].T_world_cam, batch[name].T_world_cam, atol=1e-6)
     assert incremental["office"].state == batch["office"].state == "unregistered"
+
+
+def test_registration_recording_verifies_and_holds_the_graph(registered):
+    import subprocess
+
+    from a2s_slam.viz import record_registration, view_command
+    ws, _ = registered
+    rrd = record_registration(ws, ws.path / "recordings" / "registration.rrd")
+    exe = view_command(rrd, web=False)[0]
+    assert subprocess.run([exe, "rrd", "verify", str(rrd)], capture_output=True).returncode == 0
+    printed = subprocess.run([exe, "rrd", "print", str(rrd)], capture_output=True, text=True).stdout
+    for entity in ("scene/graph/odometry", "scene/graph/loop", "scene/videos/walk/trajectory",
+                   "scene/videos/day2/keyframes", "scene/videos/office/state"):
+        assert entity in printed
