@@ -1,4 +1,5 @@
-"""Registration accuracy against reference poses: ATE after one rigid alignment, per-video errors.
+"""Registration accuracy against reference poses: ATE after one rigid alignment, per-video errors; and
+without a reference, how well the depth of overlapping frame pairs agrees under a set of poses.
 
 Reference poses come from the workspace (captures that carry them, e.g. 7-Scenes pose files) or
 from a folder given by the user: ``<video>.txt`` in TUM format (``timestamp tx ty tz qx qy qz qw``,
@@ -10,11 +11,13 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import open3d as o3d
 
 from a2s_slam.capture.formats.tum import nearest, read_list
 from a2s_slam.capture.workspace import Workspace
 from a2s_slam.errors import A2SError
 from a2s_slam.geometry import pose_from_quat_trans, project_to_so3, rotation_angle
+from a2s_slam.pointcloud import o3d_cloud, overlap, points_from_depth, transform
 from a2s_slam.registration_store import load_registration
 
 
@@ -80,3 +83,52 @@ def registration_errors(ws: Workspace, folder: Path | None = None) -> dict:
     tilt = float(np.degrees(np.arccos(np.clip(A[2, 2], -1, 1))))
     return {"ate_rmse_m": float(np.sqrt((trans**2).mean())), "frames": len(owner), "videos": videos,
             "alignment": A.tolist(), "up_tilt_deg": tilt, "z_offset_m": float(A[2, 3])}
+
+
+def _frame_cloud(ws: Workspace, name: str, index: int, voxel: float):
+    frame = ws.video(name).read(index)
+    return o3d_cloud(points_from_depth(frame.depth, frame.K_depth, 4, 0.1, 5.0)).voxel_down_sample(voxel)
+
+
+def overlapping_pairs(ws: Workspace, pose_sets: list[dict[str, np.ndarray]], count: int, seed: int = 0,
+                      min_overlap: float = 0.3, skip: set | None = None) -> list[tuple[str, int, str, int]]:
+    """Random frame pairs (any videos; within a video at least 10 frames apart) whose depth overlaps by
+    ``min_overlap`` (voxels of 10 cm) under every set of poses given, so that no set is favoured;
+    pairs in ``skip`` ((video, index, video, index)) are left out."""
+    rng = np.random.default_rng(seed)
+    frames = [(n, k) for n in pose_sets[0] for k in range(len(pose_sets[0][n]))
+              if all(np.isfinite(p[n][k]).all() for p in pose_sets)]
+    points: dict = {}
+    out: list = []
+    for _ in range(50 * count):
+        if len(out) == count or len(frames) < 2:
+            break
+        (na, ka), (nb, kb) = (frames[i] for i in rng.choice(len(frames), 2, replace=False))
+        if (na == nb and abs(ka - kb) < 10) or (na, ka, nb, kb) in (skip or set()):
+            continue
+        for f in ((na, ka), (nb, kb)):
+            if f not in points:
+                frame = ws.video(f[0]).read(f[1])
+                points[f] = points_from_depth(frame.depth, frame.K_depth, 8, 0.1, 5.0)
+        if all(overlap(transform(p[na][ka], points[na, ka]), transform(p[nb][kb], points[nb, kb]), 0.1) >= min_overlap
+               for p in pose_sets):
+            out.append((na, ka, nb, kb))
+    return out
+
+
+def depth_consistency(ws: Workspace, poses: dict[str, np.ndarray], pairs: list[tuple[str, int, str, int]],
+                      voxel: float = 0.01, max_distance: float = 0.02) -> dict:
+    """How well the depth of frame pairs agrees under ``poses`` (no reference needed): the mean fraction of
+    b's points within ``max_distance`` of a's points (fitness) and the RMSE of those distances."""
+    clouds: dict = {}
+    fitness, rmse = [], []
+    for na, ka, nb, kb in pairs:
+        for f in ((na, ka), (nb, kb)):
+            if f not in clouds:
+                clouds[f] = _frame_cloud(ws, f[0], f[1], voxel)
+        T_ab = np.linalg.inv(poses[na][ka]) @ poses[nb][kb]
+        r = o3d.pipelines.registration.evaluate_registration(clouds[nb, kb], clouds[na, ka], max_distance, T_ab)
+        fitness.append(r.fitness)
+        rmse.append(r.inlier_rmse)
+    return {"pairs": len(pairs), "fitness": float(np.mean(fitness)) if pairs else float("nan"),
+            "rmse_m": float(np.mean(rmse)) if pairs else float("nan"), "per_pair_fitness": fitness}

@@ -19,7 +19,7 @@ import poselib
 from a2s_slam.config import StrictModel
 from a2s_slam.features import Features, match
 from a2s_slam.geometry import rotation_angle
-from a2s_slam.pointcloud import icp_information, o3d_cloud
+from a2s_slam.pointcloud import icp_cloud, icp_information, point_to_plane
 
 
 class LoopConfig(StrictModel):
@@ -38,6 +38,7 @@ class LoopConfig(StrictModel):
     icp_voxel: float = 0.04  # m, clouds downsampled for ICP
     icp_max_distance: float = 0.08  # m
     icp_iterations: int = 20
+    icp_refine_voxels: list[float] = [0.02, 0.01]  # m: a verified pose refined coarse to fine (max distance 2x)
     min_icp_fitness: float = 0.5  # fraction of b's points with a match in a after ICP
     max_icp_rmse: float = 0.03  # m
     max_icp_correction: float = 0.25  # m: ICP moving far from PnP means one of them is wrong
@@ -55,14 +56,13 @@ class Keyframe:
     K_rgb: np.ndarray
     K_depth: np.ndarray
     depth: np.ndarray = field(repr=False, default=None)
-    _icp_cloud: o3d.geometry.PointCloud | None = field(repr=False, default=None)
+    _icp_clouds: dict = field(repr=False, default_factory=dict)
 
     def icp_cloud(self, voxel: float) -> o3d.geometry.PointCloud:
         """The keyframe's points downsampled with normals, computed once for all its candidate pairs."""
-        if self._icp_cloud is None:
-            self._icp_cloud = o3d_cloud(self.points).voxel_down_sample(voxel)
-            self._icp_cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3 * voxel, max_nn=30))
-        return self._icp_cloud
+        if voxel not in self._icp_clouds:
+            self._icp_clouds[voxel] = icp_cloud(self.points, voxel)
+        return self._icp_clouds[voxel]
 
 
 @dataclass
@@ -156,10 +156,7 @@ def verify(a: Keyframe, b: Keyframe, config: LoopConfig) -> Verification:
 
 def _refine_icp(a: Keyframe, b: Keyframe, T_init: np.ndarray, stats: dict, config: LoopConfig) -> Verification:
     target, source = a.icp_cloud(config.icp_voxel), b.icp_cloud(config.icp_voxel)
-    result = o3d.pipelines.registration.registration_icp(
-        source, target, config.icp_max_distance, T_init,
-        o3d.pipelines.registration.TransformationEstimationPointToPlane(),
-        o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=config.icp_iterations))
+    result = point_to_plane(source, target, T_init, config.icp_max_distance, config.icp_iterations)
     T_ab = np.asarray(result.transformation)
     correction = float(np.linalg.norm((np.linalg.inv(T_init) @ T_ab)[:3, 3]))
     stats.update(icp_fitness=float(result.fitness), icp_rmse=float(result.inlier_rmse), icp_correction=correction)
@@ -171,6 +168,9 @@ def _refine_icp(a: Keyframe, b: Keyframe, T_init: np.ndarray, stats: dict, confi
                          f"{config.max_icp_correction})")):
         if bad:
             return Verification(a.key, b.key, False, reason, stats=stats)
+    for voxel in config.icp_refine_voxels:  # the gate passed: refine coarse to fine
+        T_ab = np.asarray(point_to_plane(b.icp_cloud(voxel), a.icp_cloud(voxel), T_ab, 2 * voxel,
+                                         config.icp_iterations).transformation)
     info, _ = icp_information(np.asarray(target.points), np.asarray(source.points), T_ab, config.icp_max_distance,
                               config.point_sigma, config.effective_points)
     return Verification(a.key, b.key, True, "", T_ab, info, stats)

@@ -20,7 +20,8 @@ from a2s_slam.capture.workspace import StoredVideo
 from a2s_slam.config import StrictModel
 from a2s_slam.geometry import rotation_angle
 from a2s_slam.log import progress
-from a2s_slam.pointcloud import icp_information, overlap, points_from_depth, refine_point_to_plane, transform
+from a2s_slam.pointcloud import (icp_information, icp_pyramid, overlap, points_from_depth, refine_point_to_plane,
+                                 transform)
 
 
 class OdometryConfig(StrictModel):
@@ -33,6 +34,7 @@ class OdometryConfig(StrictModel):
     initial_threshold: float = 0.1  # m, KISS-ICP's first correspondence threshold (LiDAR default: 2 m)
     min_motion: float = 0.01  # m, motion that updates KISS-ICP's adaptive threshold
     max_iterations: int = 10  # ICP iterations per frame
+    threads: int = 2  # KISS-ICP's registration threads (results agree to well under a millimetre)
     keyframe_translation: float = 0.15  # m since the last keyframe
     keyframe_rotation_deg: float = 10.0
     keyframe_min_overlap: float = 0.7  # fraction of voxels shared with the last keyframe ...
@@ -40,7 +42,8 @@ class OdometryConfig(StrictModel):
     point_sigma: float = 0.02  # m, std of one ICP residual, for the edge information
     effective_points: float = 3.0  # correspondences treated as independent: low, since odometry drifts more
     # than one pair's ICP fit says (on 7-Scenes, 3 gave ATE 5.5 cm where 100 gave 10 cm)
-    refine_edges: bool = False  # refine each keyframe-to-keyframe pose with point-to-plane ICP
+    refine_edges: bool = True  # refine each KISS-ICP keyframe-to-keyframe pose with point-to-plane ICP ...
+    refine_voxels: list[float] = [0.02, 0.01]  # m: ... coarse to fine at these voxel sizes
     device_effective_points: float = 30.0  # the same for edges from the phone's poses (locally more precise)
 
 
@@ -68,7 +71,7 @@ def kiss_icp(config: OdometryConfig) -> KissICP:
         mapping=MappingConfig(voxel_size=config.voxel_size, max_points_per_voxel=config.max_points_per_voxel),
         adaptive_threshold=AdaptiveThresholdConfig(initial_threshold=config.initial_threshold,
                                                    min_motion_th=config.min_motion),
-        registration=RegistrationConfig(max_num_iterations=config.max_iterations, max_num_threads=1)))
+        registration=RegistrationConfig(max_num_iterations=config.max_iterations, max_num_threads=config.threads)))
 
 
 def frame_points(frame: Frame, config: OdometryConfig) -> np.ndarray:
@@ -83,7 +86,7 @@ def run_odometry(video: StoredVideo, config: OdometryConfig) -> Odometry:
     device = video.poses("device")
     use_device = config.use_device_poses and np.isfinite(device).all()
     tracker = None if use_device else kiss_icp(config)
-    poses, keyframes, edges, kf_points = [], [], [], None
+    poses, keyframes, edges, kf_points, kf_pyramid = [], [], [], None, None
     with progress() as bar:
         task = bar.add_task(f"odometry {video.name}", total=len(video))
         for k in range(len(video)):
@@ -95,12 +98,14 @@ def run_odometry(video: StoredVideo, config: OdometryConfig) -> Odometry:
                 T = tracker.last_pose.copy()
             poses.append(T)
             if kf_points is None or _is_keyframe(poses[keyframes[-1]], T, kf_points, points, config):
+                refine = config.refine_edges and not use_device  # the phone's poses are used as they are
+                pyramid = icp_pyramid(points, config.refine_voxels) if refine else None
                 if keyframes:
                     effective = config.device_effective_points if use_device else config.effective_points
-                    edges.append(_edge(keyframes[-1], k, poses[keyframes[-1]], T, kf_points, points, config,
-                                       effective))
+                    edges.append(_edge(keyframes[-1], k, poses[keyframes[-1]], T, (kf_points, kf_pyramid),
+                                       (points, pyramid), config, effective))
                 keyframes.append(k)
-                kf_points = points
+                kf_points, kf_pyramid = points, pyramid
             bar.advance(task)
     return Odometry(np.array(poses), np.array(keyframes, dtype=np.int64), edges,
                     "device" if use_device else "kiss-icp", time.time() - t0)
@@ -116,10 +121,12 @@ def _is_keyframe(T_kf: np.ndarray, T: np.ndarray, kf_points, points, config: Odo
     return overlap(transform(T_kf_cam, points), kf_points, config.keyframe_overlap_voxel) < config.keyframe_min_overlap
 
 
-def _edge(i, j, T_i, T_j, points_i, points_j, config: OdometryConfig, effective_points: float) -> OdometryEdge:
+def _edge(i, j, T_i, T_j, cloud_i, cloud_j, config: OdometryConfig, effective_points: float) -> OdometryEdge:
+    """The edge between keyframes i and j; each cloud is (points, ICP pyramid or None)."""
+    (points_i, pyramid_i), (points_j, pyramid_j) = cloud_i, cloud_j
     T_ij = np.linalg.inv(T_i) @ T_j
-    if config.refine_edges:
-        T_ij = refine_point_to_plane(points_i, points_j, T_ij, config.voxel_size / 2, 2 * config.voxel_size)
+    if pyramid_i is not None:
+        T_ij = refine_point_to_plane(pyramid_i, pyramid_j, T_ij, config.refine_voxels)
     info, fitness = icp_information(points_i, points_j, T_ij, 3 * config.voxel_size, config.point_sigma,
                                     effective_points)
     return OdometryEdge(i, j, T_ij, info, fitness)

@@ -69,13 +69,30 @@ def icp_information(points_i: np.ndarray, points_j: np.ndarray, T_ij: np.ndarray
     return A.T @ info_left @ A / point_sigma**2, float(fit.fitness)
 
 
-def refine_point_to_plane(points_i: np.ndarray, points_j: np.ndarray, T_ij: np.ndarray, voxel: float,
-                          max_distance: float, iterations: int = 30) -> np.ndarray:
-    """``T_ij`` (pose of j in i) refined by Open3D point-to-plane ICP of points_j onto points_i."""
-    target = o3d_cloud(points_i).voxel_down_sample(voxel)
-    source = o3d_cloud(points_j).voxel_down_sample(voxel)
-    target.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3 * voxel, max_nn=30))
-    result = o3d.pipelines.registration.registration_icp(
-        source, target, max_distance, T_ij, o3d.pipelines.registration.TransformationEstimationPointToPlane(),
+def icp_cloud(points: np.ndarray, voxel: float) -> o3d.geometry.PointCloud:
+    """Points downsampled to ``voxel`` with normals, as point-to-plane ICP's target (or source) needs."""
+    cloud = o3d_cloud(points).voxel_down_sample(voxel)
+    cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3 * voxel, max_nn=30))
+    return cloud
+
+
+def point_to_plane(source: o3d.geometry.PointCloud, target: o3d.geometry.PointCloud, T: np.ndarray,
+                   max_distance: float, iterations: int = 30):
+    """Open3D point-to-plane ICP of ``source`` onto ``target`` from ``T``; Open3D's RegistrationResult."""
+    return o3d.pipelines.registration.registration_icp(
+        source, target, max_distance, T, o3d.pipelines.registration.TransformationEstimationPointToPlane(),
         o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=iterations))
-    return np.asarray(result.transformation)
+
+
+def icp_pyramid(points: np.ndarray, voxels: list[float]) -> list[o3d.geometry.PointCloud]:
+    """The points at each voxel size of a coarse-to-fine refinement, with normals (each one computed once)."""
+    return [icp_cloud(points, voxel) for voxel in voxels]
+
+
+def refine_point_to_plane(pyramid_i: list, pyramid_j: list, T_ij: np.ndarray, voxels: list[float],
+                          iterations: int = 30) -> np.ndarray:
+    """``T_ij`` (pose of j in i) refined coarse to fine: point-to-plane ICP of j's cloud onto i's at each
+    voxel size of the pyramids (``icp_pyramid``) in turn, correspondences within twice the voxel."""
+    for target, source, voxel in zip(pyramid_i, pyramid_j, voxels, strict=True):
+        T_ij = np.asarray(point_to_plane(source, target, T_ij, 2 * voxel, iterations).transformation)
+    return T_ij

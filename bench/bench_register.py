@@ -28,7 +28,7 @@ from a2s_slam.capture import open_capture  # noqa: E402
 from a2s_slam.capture.ingest import IngestConfig, ingest  # noqa: E402
 from a2s_slam.capture.workspace import Workspace  # noqa: E402
 from a2s_slam.config import load_config  # noqa: E402
-from a2s_slam.evaluate import align, registration_errors  # noqa: E402
+from a2s_slam.evaluate import align, depth_consistency, overlapping_pairs, registration_errors  # noqa: E402
 from a2s_slam.log import setup_logging  # noqa: E402
 from a2s_slam.pipeline import RegisterConfig, register  # noqa: E402
 from a2s_slam.registration_store import load_registration  # noqa: E402
@@ -82,6 +82,85 @@ def evo_cross_check(ws: Workspace) -> dict | None:
     return {"ate_rmse_m": float(ape.get_statistic(metrics.StatisticsType.rmse)), "alignment": "umeyama positions"}
 
 
+def consistency(ws: Workspace, pairs: int = 200) -> dict:
+    """Depth agreement of random overlapping frame pairs (not both keyframes, so not graph edges) under our
+    poses and under the reference poses: a check of the reference itself."""
+    regs = load_registration(ws)
+    ours = {n: r.T_world_cam for n, r in regs.items() if r.state == "registered"}
+    ref = {n: ws.video(n).poses("reference") for n in ours}
+    kf = [(n, int(k)) for n in ours for k in regs[n].keyframes]
+    skip = {a + b for a in kf for b in kf}
+    chosen = overlapping_pairs(ws, [ours, ref], pairs, skip=skip)
+    a, b = depth_consistency(ws, ours, chosen), depth_consistency(ws, ref, chosen)
+    better = int(sum(x > y for x, y in zip(a.pop("per_pair_fitness"), b.pop("per_pair_fitness"))))
+    return {"ours": a, "reference": b, "ours_better_pairs": better, "max_distance_m": 0.02}
+
+
+def umeyama(P: np.ndarray, Q: np.ndarray, with_scale: bool):
+    """(s, R, t) minimising sum |s R p + t - q|^2 over positions (Umeyama 1991)."""
+    mp, mq = P.mean(0), Q.mean(0)
+    U, S, Vt = np.linalg.svd((Q - mq).T @ (P - mp) / len(P))
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    R = U @ D @ Vt
+    s = float((S * np.diag(D)).sum() / (P - mp).var(0).sum()) if with_scale else 1.0
+    return s, R, mq - s * R @ mp
+
+
+def keyframe_ate(P: np.ndarray, Q: np.ndarray, with_scale: bool) -> float:
+    s, R, t = umeyama(P, Q, with_scale)
+    return float(np.sqrt((np.linalg.norm(s * P @ R.T + t - Q, axis=1) ** 2).mean()))
+
+
+def sfm_baseline(ws: Workspace) -> dict:
+    """pycolmap incremental SfM (SIFT, exhaustive matching, CPU) on our keyframes' colour images, scored
+    like ours on the same keyframes: camera-centre ATE after a similarity alignment (SfM has no scale)."""
+    import pycolmap
+    from PIL import Image
+
+    pycolmap.logging.minloglevel = 2  # warnings and errors only
+    regs = load_registration(ws)
+    sfm = WORK / "sfm"
+    (sfm / "images").mkdir(parents=True)
+    names, ref, ours = [], [], []
+    for n, r in regs.items():
+        video, gt = ws.video(n), ws.video(n).poses("reference")
+        for k in r.keyframes.tolist():
+            names.append(f"{n}_{k:04d}.png")
+            Image.fromarray(video.read(k).rgb).save(sfm / "images" / names[-1])
+            ref.append(gt[k, :3, 3])
+            ours.append(r.T_world_cam[k, :3, 3])
+    K = ws.video(next(iter(regs))).read(0).K_rgb
+    t = time.perf_counter()
+    db = sfm / "database.db"
+    extraction = pycolmap.FeatureExtractionOptions()
+    extraction.use_gpu = False
+    extraction.sift.max_num_features = 4096
+    reader = pycolmap.ImageReaderOptions()
+    reader.camera_model = "PINHOLE"  # the colour K we store (7-Scenes: the depth K), refined by BA
+    reader.camera_params = ",".join(str(x) for x in (K[0, 0], K[1, 1], K[0, 2], K[1, 2]))
+    pycolmap.extract_features(db, sfm / "images", camera_mode=pycolmap.CameraMode.SINGLE, reader_options=reader,
+                              extraction_options=extraction, device=pycolmap.Device.cpu)
+    matching = pycolmap.FeatureMatchingOptions()
+    matching.use_gpu = False
+    pycolmap.match_exhaustive(db, matching_options=matching, device=pycolmap.Device.cpu)
+    options = pycolmap.IncrementalPipelineOptions()
+    options.random_seed = 0
+    models = pycolmap.incremental_mapping(db, sfm / "images", sfm / "sparse", options)
+    seconds = time.perf_counter() - t
+    if not models:
+        return {"registered_keyframes": 0, "keyframes": len(names), "seconds": seconds}
+    model = max(models.values(), key=lambda m: m.num_reg_images())
+    centres = {im.name: im.projection_center() for im in model.images.values() if im.has_pose}
+    got = [i for i, nm in enumerate(names) if nm in centres]
+    P = np.array([centres[names[i]] for i in got])
+    Q, O = np.array(ref)[got], np.array(ours)[got]
+    return {"keyframes": len(names), "registered_keyframes": len(got), "models": len(models), "seconds": seconds,
+            "sfm_ate_sim3_m": keyframe_ate(P, Q, True),
+            "ours_ate_sim3_m_same_keyframes": keyframe_ate(O, Q, True),
+            "ours_ate_rigid_m_same_keyframes": keyframe_ate(O, Q, False),
+            "sfm_vs_ours_sim3_m": keyframe_ate(P, O, True)}
+
+
 def main():
     import argparse
     p = argparse.ArgumentParser()
@@ -101,7 +180,8 @@ def main():
     result = {"overrides": args.overrides, "videos": 4, "frames": report["frames"], "register_s": seconds,
               "frames_per_second": report["frames"] / seconds, "timings_s": report["timings_s"],
               "edges": report["edges"] | {"verification_failures": None}, "ours": ours,
-              "odometry_alone": odometry_alone(ws), "evo": evo_cross_check(ws),
+              "odometry_alone": odometry_alone(ws), "evo": evo_cross_check(ws), "consistency": consistency(ws),
+              "sfm": sfm_baseline(ws),
               "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
     out = ROOT / "bench" / "results" / f"register_7scenes{'-' + args.tag if args.tag else ''}.json"
     out.write_text(json.dumps(result, indent=2))
@@ -109,6 +189,15 @@ def main():
           f"{100 * result['odometry_alone']['ate_rmse_m']:.1f} cm; {result['frames_per_second']:.1f} frames/s")
     if result["evo"] is not None:
         print(f"evo cross-check (Umeyama on positions): ATE {100 * result['evo']['ate_rmse_m']:.1f} cm")
+    c = result["consistency"]
+    print(f"depth consistency of {c['ours']['pairs']} overlapping frame pairs (fitness at 2 cm): ours "
+          f"{c['ours']['fitness']:.3f}, reference poses {c['reference']['fitness']:.3f}; ours better in "
+          f"{c['ours_better_pairs']}")
+    sfm = result["sfm"]
+    print(f"pycolmap SfM on the same {sfm['keyframes']} keyframes: {sfm['registered_keyframes']} registered"
+          + (f", ATE (similarity-aligned) {100 * sfm['sfm_ate_sim3_m']:.1f} cm against ours "
+             f"{100 * sfm['ours_ate_sim3_m_same_keyframes']:.1f} cm on the same keyframes, {sfm['seconds']:.0f} s"
+             if sfm["registered_keyframes"] else ""))
     for n, v in ours["videos"].items():
         print(f"  {n}: {100 * v.get('translation_m', float('nan')):.1f} cm, {v.get('rotation_deg', float('nan')):.2f} deg")
     print(f"wrote {out}")

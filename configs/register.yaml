@@ -10,13 +10,17 @@ odometry:
   initial_threshold: 0.1
   min_motion: 0.01
   max_iterations: 10
+  threads: 2
   keyframe_translation: 0.15
   keyframe_rotation_deg: 10.0
   keyframe_min_overlap: 0.7
   keyframe_overlap_voxel: 0.1
   point_sigma: 0.02
   effective_points: 3.0
-  refine_edges: false
+  refine_edges: true
+  refine_voxels:
+  - 0.02
+  - 0.01
   device_effective_points: 30.0
 features:
   backend: xfeat
@@ -40,6 +44,9 @@ loops:
   icp_voxel: 0.04
   icp_max_distance: 0.08
   icp_iterations: 20
+  icp_refine_voxels:
+  - 0.02
+  - 0.01
   min_icp_fitness: 0.5
   max_icp_rmse: 0.03
   max_icp_correction: 0.25

@@ -37,9 +37,19 @@ def test_kiss_icp_odometry_on_a_7scenes_slice(sevenscenes_slice, tmp_path):
     # keyframes start at 0, are increasing, and consecutive ones are joined by one edge each
     assert odo.keyframes[0] == 0 and np.all(np.diff(odo.keyframes) > 0) and len(odo.keyframes) >= 2
     assert [(e.i, e.j) for e in odo.edges] == list(zip(odo.keyframes[:-1], odo.keyframes[1:]))
-    for e in odo.edges:
-        np.testing.assert_allclose(e.T_ij, np.linalg.inv(odo.T_odom_cam[e.i]) @ odo.T_odom_cam[e.j])
+    def edge_error(T_ij, e):  # translation (m) of the edge against the reference's relative pose
+        return np.linalg.norm((np.linalg.inv(np.linalg.inv(gt[e.i]) @ gt[e.j]) @ T_ij)[:3, 3])
+
+    raw = [np.linalg.inv(odo.T_odom_cam[e.i]) @ odo.T_odom_cam[e.j] for e in odo.edges]
+    for e, T in zip(odo.edges, raw):
         assert e.fitness > 0.5 and np.all(np.linalg.eigvalsh(e.information) > 0)
+        assert np.linalg.norm((np.linalg.inv(T) @ e.T_ij)[:3, 3]) < 0.05  # refinement: a correction, not a jump
+    refined_err = np.mean([edge_error(e.T_ij, e) for e in odo.edges])
+    raw_err = np.mean([edge_error(T, e) for e, T in zip(odo.edges, raw)])
+    assert refined_err < raw_err, f"refined edges {refined_err:.4f} m from the reference, tracker {raw_err:.4f} m"
+    unrefined = run_odometry(video, OdometryConfig(refine_edges=False))
+    for e, T in zip(unrefined.edges, raw):
+        np.testing.assert_allclose(e.T_ij, T)  # without refinement an edge is the tracker's relative pose
 
 
 def test_device_poses_are_the_odometry_where_present(record3d_slice, tmp_path):

@@ -156,3 +156,36 @@ def test_registration_recording_verifies_and_holds_the_graph(registered):
     for entity in ("scene/graph/odometry", "scene/graph/loop", "scene/videos/walk/trajectory",
                    "scene/videos/day2/keyframes", "scene/videos/office/state"):
         assert entity in printed
+
+
+def test_a_false_loop_in_the_pipeline_is_rejected_and_reported(registered, tmp_path, monkeypatch):
+    """A confidently wrong loop (one metre and 30 degrees off) slipped past verification between two
+    frames of the walkthrough: odometry contradicts it, so the graph rejects it, the report lists it as
+    rejected, and the placement stays what it was without it."""
+    import a2s_slam.pipeline as pipeline
+    from a2s_slam.loops import Verification
+
+    batch_ws, _ = registered
+    ws_dir = tmp_path / "ws"
+    shutil.copytree(batch_ws.path, ws_dir)
+    ws = Workspace(ws_dir)
+    walk = load_registration(ws)["walk"]
+    a, b = 0, int(walk.keyframes[-1])
+    true_T = np.linalg.inv(walk.T_world_cam[a]) @ walk.T_world_cam[b]
+    wrong = np.eye(4)
+    wrong[:3, :3], wrong[:3, 3] = gtsam_rot([0.0, np.radians(30), 0.0]), [1.0, 0.0, 0.0]
+    real_verify = pipeline.verify_pairs
+
+    def verify_with_a_false_loop(*args, **kwargs):
+        return real_verify(*args, **kwargs) + [Verification(a, b, True, "", true_T @ wrong, np.eye(6) * 1e4,
+                                                            {"injected": True})]
+
+    monkeypatch.setattr(pipeline, "verify_pairs", verify_with_a_false_loop)
+    report = register(ws, RegisterConfig(walkthrough="walk"))
+    injected = [lp for lp in report["loops"] if lp.get("injected")]
+    assert len(injected) == 1 and not injected[0]["accepted"]
+    assert injected[0]["residual_m"] > 0.5
+    assert report["edges"]["rejected_loops"] >= 1
+    for name in ("walk", "day2"):
+        np.testing.assert_allclose(load_registration(ws)[name].T_world_cam[:, :3, 3],
+                                   load_registration(batch_ws)[name].T_world_cam[:, :3, 3], atol=0.01)
