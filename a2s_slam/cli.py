@@ -167,7 +167,8 @@ def register_main(argv=None):
         out.print(line, soft_wrap=True, highlight=False)
     e = report["edges"]
     out.print(f"loops: {e['candidates']} candidates, {e['verified']} verified, {e['accepted_loops']} accepted, "
-              f"{e['rejected_loops']} rejected by the pose graph; {report['floor']['note']}", soft_wrap=True)
+              f"{e['rejected_loops'] - e['inconsistent_loops']} rejected by the pose graph, {e['inconsistent_loops']} "
+              f"disagreeing with their video's placement; {report['floor']['note']}", soft_wrap=True)
     out.print(f"results: {ws.path / 'registration'} (report.json, poses/, graph.g2o); rerun recording: "
               f"{recording} (a2s-view {recording})", soft_wrap=True)
 

@@ -44,6 +44,10 @@ class LoopConfig(StrictModel):
     max_icp_correction: float = 0.25  # m: ICP moving far from PnP means one of them is wrong
     point_sigma: float = 0.02
     effective_points: float = 100.0
+    # a video is placed where the largest set of its verified loops with placed videos agree it is
+    placement_tolerance_m: float = 0.15  # its keyframes' centre within this of each other ...
+    placement_tolerance_deg: float = 5.0  # ... and its orientation within this
+    min_placement_support: int = 2  # loops that must agree; fewer: the video stays unregistered
 
 
 @dataclass
@@ -82,38 +86,37 @@ def candidates(keyframes: list[Keyframe], T_world: dict[int, np.ndarray], config
     With ``new_keys``, only pairs with at least one new keyframe (an incremental session)."""
     G = np.stack([k.features.global_descriptor for k in keyframes])
     sim = G @ G.T
-    pairs = {}
-
-    def allowed(i, j):
-        a, b = keyframes[i], keyframes[j]
-        if new_keys is not None and a.key not in new_keys and b.key not in new_keys:
-            return False
-        return a.video != b.video or abs(a.index - b.index) >= config.min_frame_gap
-
     video = np.array([k.video for k in keyframes])
+    index = np.array([k.index for k in keyframes])
+    new = np.array([new_keys is None or k.key in new_keys for k in keyframes])
+
+    def allowed(i):  # partners j of keyframe i: another video, or far apart in time; one of them new
+        ok = (video != video[i]) | (np.abs(index - index[i]) >= config.min_frame_gap)
+        ok[i] = False
+        return ok & (new | new[i])
+
     seen, proposers = Counter(), []
     for i, k in enumerate(keyframes):
         if seen[k.video] % config.proposer_stride == 0:
             proposers.append(i)
         seen[k.video] += 1
+    pairs = {}
     for i in proposers:
+        ok = allowed(i) & (sim[i] >= config.min_similarity)
+        order = np.argsort(-sim[i])
         for same, top_k in ((False, config.retrieval_top_k), (True, config.retrieval_top_k_same_video)):
-            order = [j for j in np.argsort(-sim[i]) if j != i and (video[j] == video[i]) == same and allowed(i, j)
-                     and sim[i, j] >= config.min_similarity]
-            for j in order[:top_k]:
-                pairs.setdefault(tuple(sorted((i, j))), "retrieval")
-    placed = [i for i, k in enumerate(keyframes) if k.key in T_world]
-    for i in [i for i in proposers if keyframes[i].key in T_world]:
-        near = []
-        for j in placed:
-            if j == i or not allowed(i, j):
-                continue
-            T_ij = np.linalg.inv(T_world[keyframes[i].key]) @ T_world[keyframes[j].key]
-            d = np.linalg.norm(T_ij[:3, 3])
-            if d < config.proximity_radius and np.degrees(rotation_angle(T_ij[:3, :3])) < config.proximity_angle_deg:
-                near.append((d, j))
-        for _, j in sorted(near)[:config.proximity_top_k]:
-            pairs.setdefault(tuple(sorted((i, j))), "proximity")
+            for j in order[ok[order] & ((video[order] == video[i]) == same)][:top_k]:
+                pairs.setdefault(tuple(sorted((i, int(j)))), "retrieval")
+    placed = np.array([k.key in T_world for k in keyframes])
+    if placed.any():
+        poses = np.stack([T_world[k.key] if p else np.eye(4) for k, p in zip(keyframes, placed)])
+        cos_max = np.cos(np.radians(config.proximity_angle_deg))
+        for i in [i for i in proposers if placed[i]]:
+            d = np.linalg.norm(poses[:, :3, 3] - poses[i, :3, 3], axis=1)
+            cos = (np.einsum("nij,ij->n", poses[:, :3, :3], poses[i, :3, :3]) - 1) / 2  # cos of relative angle
+            near = np.flatnonzero(allowed(i) & placed & (d < config.proximity_radius) & (cos > cos_max))
+            for j in near[np.argsort(d[near], kind="stable")][:config.proximity_top_k]:
+                pairs.setdefault(tuple(sorted((i, int(j)))), "proximity")
     return [(keyframes[i].key, keyframes[j].key, how) for (i, j), how in sorted(pairs.items())]
 
 

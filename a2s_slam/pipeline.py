@@ -23,6 +23,7 @@ from a2s_slam.capture.workspace import StoredVideo, Workspace
 from a2s_slam.config import StrictModel, config_hash, dump
 from a2s_slam.errors import A2SError
 from a2s_slam.features import FeatureConfig, extract, from_npz, to_npz
+from a2s_slam.geometry import rotation_angle
 from a2s_slam.floor import FloorConfig, estimate_floor
 from a2s_slam.graph import Edge, GraphConfig, PoseGraph, attach_to_keyframes, follow_keyframes
 from a2s_slam.log import log, progress
@@ -105,14 +106,14 @@ def _register(ws: Workspace, names: list[str], walkthrough: str, config: Registe
         pairs = candidates([kf for t in tracks for kf in t.keyframes], T_world, config.loops)  # retrieval+proximity
         checks = verify_pairs(ws, pairs, by_key, config)  # geometric verification, ICP depth edges
     with _timed(timings, "graph"):
-        T_world = initial_placement(tracks, checks)  # chain videos to the walkthrough through verified edges
-        graph, edge_ids = build_graph(tracks, checks, T_world, config.graph)
+        placement = initial_placement(tracks, checks, config.loops)  # where each video's loops agree it is
+        graph, edge_ids = build_graph(tracks, checks, placement, config.graph)
         result = graph.optimize()  # LM with robust loops, then GNC (TLS); odometry known inliers
-    states = video_states(tracks, checks, T_world, result, edge_ids)  # honest failure
+    states = video_states(tracks, checks, placement, result, edge_ids)  # honest failure
     with _timed(timings, "floor"):
         floor = align_floor(tracks[0], result.poses, config.floor)  # gravity up, floor at z = 0
     registrations = frame_poses(tracks, result.poses, states, floor.T_scene_world)  # non-keyframes follow
-    report = make_report(tracks, pairs, checks, result, edge_ids, states, floor, timings)
+    report = make_report(tracks, pairs, checks, placement, result, edge_ids, states, floor, timings)
     save_registration(ws, registrations, graph_in_scene_frame(graph, result, floor.T_scene_world),
                       {k: (by_key[k][0].name, by_key[k][1].index) for k in graph.initial}, report)
     return report
@@ -210,33 +211,71 @@ def verify_pairs(ws: Workspace, pairs, by_key, config: RegisterConfig) -> list[V
     return out
 
 
-def initial_placement(tracks: list[Track], checks: list[Verification]) -> dict[int, np.ndarray]:
-    """Walkthrough keyframes at their odometry poses; every other video placed through the first verified
-    edge that reaches it from an already placed video (breadth first), moved rigidly with its odometry."""
+@dataclass
+class Placement:
+    T_world: dict[int, np.ndarray]  # keyframe key -> initial pose, for every placed video
+    inconsistent: set[int]  # indices of verified checks that disagree with their video's placement
+    notes: dict[str, str]  # video -> why it could not be placed (its loops disagree)
+
+
+def initial_placement(tracks: list[Track], checks: list[Verification], config: LoopConfig) -> Placement:
+    """Walkthrough keyframes at their odometry poses; every other video moved rigidly with its odometry to
+    where the largest set of its verified loops with already placed videos agree it is (each loop is one
+    hypothesis of the video's placement; a consistency check in the spirit of PCM). Videos are placed
+    breadth first; a video whose loops do not agree (fewer than ``min_placement_support`` in the largest
+    agreeing set) stays unplaced, and the loops that disagree with a placement stay out of the graph."""
     track_of = {kf.key: t for t in tracks for kf in t.keyframes}
     T_world = place_walkthrough(tracks[0])
-    placed, queue = {tracks[0].name}, deque([tracks[0].name])
-    links = [c for c in checks if c.ok and track_of[c.a].name != track_of[c.b].name]
-    while queue:
-        current = queue.popleft()
-        for c in links:
-            for src, dst, T_src_dst in ((c.a, c.b, c.T_ab), (c.b, c.a, None)):
-                ts, td = track_of[src], track_of[dst]
-                if ts.name != current or td.name in placed:
-                    continue
-                T_src_dst = T_src_dst if T_src_dst is not None else np.linalg.inv(c.T_ab)
-                T_world_dst = T_world[src] @ T_src_dst
-                T_world_odom = T_world_dst @ np.linalg.inv(td.odometry.T_odom_cam[dst % KEY_STRIDE])
-                for kf in td.keyframes:
-                    T_world[kf.key] = T_world_odom @ td.odometry.T_odom_cam[kf.index]
-                placed.add(td.name)
-                queue.append(td.name)
-    return T_world
+    placed, inconsistent, notes = {tracks[0].name}, set(), {}
+    links = [i for i, c in enumerate(checks) if c.ok and track_of[c.a].name != track_of[c.b].name]
+    progress_made = True
+    while progress_made:
+        progress_made = False
+        for t in tracks[1:]:
+            if t.name in placed:
+                continue
+            hyps = []  # (check index, T_world_odom of video t)
+            for i in links:
+                c = checks[i]
+                for src, dst, T_src_dst in ((c.a, c.b, c.T_ab), (c.b, c.a, np.linalg.inv(c.T_ab))):
+                    if track_of[dst] is t and track_of[src].name in placed:
+                        hyps.append((i, T_world[src] @ T_src_dst @ np.linalg.inv(t.odometry.T_odom_cam[dst % KEY_STRIDE])))
+            if not hyps:
+                continue
+            agree = _agreeing(t, [H for _, H in hyps], config)
+            if len(agree) < config.min_placement_support:
+                notes[t.name] = (f"its {len(hyps)} verified loops with placed videos disagree on where it is "
+                                 f"(at most {len(agree)} agree; {config.min_placement_support} needed)")
+                continue
+            T_world_odom = hyps[agree[0]][1]
+            for kf in t.keyframes:
+                T_world[kf.key] = T_world_odom @ t.odometry.T_odom_cam[kf.index]
+            inconsistent |= {i for k, (i, _) in enumerate(hyps) if k not in agree}
+            notes.pop(t.name, None)
+            placed.add(t.name)
+            progress_made = True
+    return Placement(T_world, inconsistent, notes)
 
 
-def build_graph(tracks: list[Track], checks: list[Verification], T_world: dict[int, np.ndarray],
+def _agreeing(t: Track, hyps: list[np.ndarray], config: LoopConfig) -> list[int]:
+    """Indices of the largest set of placement hypotheses that agree with one of them (itself first):
+    the video's keyframes, centred, land within the tolerances of each other."""
+    centre = np.append(t.odometry.T_odom_cam[t.odometry.keyframes, :3, 3].mean(0), 1.0)
+    best: list[int] = []
+    for i, Hi in enumerate(hyps):
+        near = [j for j, Hj in enumerate(hyps)
+                if np.linalg.norm((Hi @ centre - Hj @ centre)[:3]) < config.placement_tolerance_m
+                and np.degrees(rotation_angle(Hi[:3, :3].T @ Hj[:3, :3])) < config.placement_tolerance_deg]
+        if len(near) > len(best):
+            best = [i] + [j for j in near if j != i]
+    return best
+
+
+def build_graph(tracks: list[Track], checks: list[Verification], placement: Placement,
                 config: GraphConfig) -> tuple[PoseGraph, dict[int, Verification]]:
-    """Placed keyframes as poses; odometry edges (known inliers); verified loops (robust); the anchor."""
+    """Placed keyframes as poses; odometry edges (known inliers); verified loops that agree with the
+    placement (robust); the anchor."""
+    T_world = placement.T_world
     graph = PoseGraph(config)
     for t in tracks:
         for kf in t.keyframes:
@@ -247,14 +286,14 @@ def build_graph(tracks: list[Track], checks: list[Verification], T_world: dict[i
                 graph.add_edge(Edge(t.key(e.i), t.key(e.j), e.T_ij, e.information, f"odometry-{t.odometry.source}",
                                     robust=False))
     edge_ids = {}
-    for c in checks:
-        if c.ok and c.a in T_world and c.b in T_world:
+    for i, c in enumerate(checks):
+        if c.ok and c.a in T_world and c.b in T_world and i not in placement.inconsistent:
             edge_ids[graph.add_edge(Edge(c.a, c.b, c.T_ab, c.information, "loop-icp", robust=True))] = c
     graph.anchor(tracks[0].keyframes[0].key)
     return graph, edge_ids
 
 
-def video_states(tracks, checks, T_world, result, edge_ids) -> dict[str, dict]:
+def video_states(tracks, checks, placement: Placement, result, edge_ids) -> dict[str, dict]:
     """registered / unregistered with the reason, from what connects each video to the walkthrough."""
     anchor = tracks[0].keyframes[0].key
     main = next(c for c in result.components if anchor in c)
@@ -264,6 +303,7 @@ def video_states(tracks, checks, T_world, result, edge_ids) -> dict[str, dict]:
         mine = [c for c in checks if t.name in (track_of[c.a], track_of[c.b]) and track_of[c.a] != track_of[c.b]]
         accepted = [i for i, c in edge_ids.items() if c in mine and result.inlier.get(i, False)]
         rejected = [i for i, c in edge_ids.items() if c in mine and not result.inlier.get(i, True)]
+        rejected += [i for i in placement.inconsistent if checks[i] in mine]
         ok = sum(c.ok for c in mine)
         state = {"state": "registered", "reason": "", "candidates": len(mine), "verified": ok,
                  "accepted_loops": len(accepted), "rejected_loops": len(rejected),
@@ -275,6 +315,8 @@ def video_states(tracks, checks, T_world, result, edge_ids) -> dict[str, dict]:
             elif ok == 0:
                 common = Counter(c.reason.split(" (")[0] for c in mine).most_common(1)[0][0]
                 state["reason"] = f"verification failed for all {len(mine)} candidates (mostly: {common})"
+            elif t.name in placement.notes:
+                state["reason"] = placement.notes[t.name]
             else:
                 state["reason"] = f"its {ok} verified loops were rejected as outliers by the pose graph"
             state["confidence"] = 0.0
@@ -308,21 +350,29 @@ def frame_poses(tracks, poses, states, T_scene_world) -> list[VideoRegistration]
     return out
 
 
-def make_report(tracks, pairs, checks, result, edge_ids, states, floor, timings) -> dict:
+def make_report(tracks, pairs, checks, placement, result, edge_ids, states, floor, timings) -> dict:
     track_of = {kf.key: t.name for t in tracks for kf in t.keyframes}
     loops = []
     for i, c in edge_ids.items():
         rot, trans = result.residuals[i]
+        accepted = bool(result.inlier.get(i, False))
         loops.append({"a": [track_of[c.a], c.a % KEY_STRIDE], "b": [track_of[c.b], c.b % KEY_STRIDE],
-                      "accepted": bool(result.inlier.get(i, False)), "weight": result.weights.get(i),
-                      "residual_deg": float(np.degrees(rot)), "residual_m": trans, **c.stats})
+                      "accepted": accepted, "rejected_by": None if accepted else "graph",
+                      "weight": result.weights.get(i), "residual_deg": float(np.degrees(rot)), "residual_m": trans,
+                      **c.stats})
+    for i in sorted(placement.inconsistent):  # verified, but against where the other loops put the video
+        c = checks[i]
+        loops.append({"a": [track_of[c.a], c.a % KEY_STRIDE], "b": [track_of[c.b], c.b % KEY_STRIDE],
+                      "accepted": False, "rejected_by": "placement", "weight": None, "residual_deg": None,
+                      "residual_m": None, **c.stats})
     failed = Counter(c.reason.split(" (")[0] for c in checks if not c.ok)
     n_frames = sum(len(t.video) for t in tracks)
     return {
         "videos": states,
         "edges": {"odometry": sum(len(t.odometry.edges) for t in tracks), "candidates": len(pairs),
                   "verified": sum(c.ok for c in checks), "accepted_loops": sum(lp["accepted"] for lp in loops),
-                  "rejected_loops": sum(not lp["accepted"] for lp in loops), "verification_failures": dict(failed)},
+                  "rejected_loops": sum(not lp["accepted"] for lp in loops),
+                  "inconsistent_loops": len(placement.inconsistent), "verification_failures": dict(failed)},
         "loops": loops,
         "components": [sorted({track_of[k] for k in comp}) for comp in result.components],
         "graph": {"poses": len(result.poses), "cost_initial": result.cost_initial, "cost_final": result.cost_final,

@@ -52,6 +52,9 @@ loops:
   max_icp_correction: 0.25
   point_sigma: 0.02
   effective_points: 100.0
+  placement_tolerance_m: 0.15
+  placement_tolerance_deg: 5.0
+  min_placement_support: 2
 graph:
   gnc: true
   loss: tls
