@@ -53,14 +53,15 @@ class GraphConfig(StrictModel):
     # ~1e3 (TLS proper) in ~20 more; with cut-short inner solves the weights rarely settle to
     # exactly 0/1, so without this cap GNC would run its full 100 iterations.
     gnc_max_iterations: int = 30
-    gnc_cost_tol: float = 1e-4  # GNC stops when its weighted cost changes by less than this fraction
+    gnc_cost_tol: float = 1e-4  # GNC stops (once mu >= 1) when its weighted cost changes by less than this
     # How GNC's mu grows: "superlinear" (sqrt(mu) * step below 1, then mu * step) needs far fewer
     # outer iterations than "linear" (mu * step) from the small mu a large false loop starts it at.
     gnc_scheduler: Literal["superlinear", "linear"] = "superlinear"
     gnc_mu_step: float = 1.4  # GTSAM's default
-    # GNC's inner LM solves are cut short (they only need to sort inliers from outliers); a final
-    # LM on the accepted edges, from GNC's estimate, then converges fully.
-    gnc_inner_iterations: int = 10
+    # GNC's inner LM solves, each from the previous step's estimate; a final LM on the accepted
+    # edges then converges fully. Cut to 10, the first (near-convex) steps stopped short and GNC
+    # dropped true loops (docs/graph.md).
+    gnc_inner_iterations: int = 30
     gnc_inner_tol: float = 1e-3
     relative_error_tol: float = 1e-5  # LM stops when the cost decreases by less than this fraction
     anchor_sigma: float = 1e-6  # std dev (rad, m) of the gauge prior that anchor() adds
@@ -297,26 +298,66 @@ class PoseGraph:
         return float(max(np.median(d2) / (chi2_quantile(0.5) * max(redundancy, 1e-3)), 1e-12))
 
     def _gnc(self, graph, ids: list[int], start: gtsam.Values, threshold: float) -> tuple[gtsam.Values, np.ndarray]:
-        """GNC (TLS or GM) from ``start``: non-robust factors and gauge priors are known inliers;
-        ``threshold`` is on GTSAM's factor error (0.5 d^2), so it is half the chi-square bound."""
+        """GNC (TLS or GM; Yang et al., RA-L 2020) from ``start``: non-robust factors and gauge priors
+        are known inliers; ``threshold`` is on GTSAM's factor error (0.5 d^2), so it is half the
+        chi-square bound. Each outer step reweights the robust edges (a weight w scales an edge's
+        information) and runs a short LM from the previous step's estimate. GTSAM's GncOptimizer starts
+        every inner solve from the initial values instead, which made it 40-500x plain LM on the g2o
+        benchmarks; warm starts need one or two LM iterations a step.
+        Returns the estimate and one weight per factor of ``graph`` (1 for known inliers)."""
         c = self.config
+        robust = [n for n in range(len(ids)) if self._is_robust(ids[n])]
+        gaussian = {n: self._factor(ids[n], False) for n in robust}
+        known = gtsam.NonlinearFactorGraph()
+        for n in range(graph.size()):
+            if n >= len(ids) or not self._is_robust(ids[n]):
+                known.add(graph.at(n) if n >= len(ids) else self._factor(ids[n], False))
+        weights = np.ones(graph.size())
         inner = self._lm_params()
         inner.setMaxIterations(c.gnc_inner_iterations)
         inner.setRelativeErrorTol(c.gnc_inner_tol)
-        params = gtsam.GncLMParams(inner)
-        params.setLossType(gtsam.GncLossType.TLS if c.loss == "tls" else gtsam.GncLossType.GM)
-        params.setScheduler(gtsam.GncScheduler.SuperLinear if c.gnc_scheduler == "superlinear" else
-                            gtsam.GncScheduler.Linear)
-        params.setLambdaStep(c.gnc_mu_step)  # the python wrapper's name for GNC's mu step
-        params.maxIterations = c.gnc_max_iterations  # (setMaxIterations prints a warning)
-        params.setRelativeCostTol(c.gnc_cost_tol)
-        params.setKnownInliers([n for n in range(graph.size()) if n >= len(ids) or not self._is_robust(ids[n])])
-        gnc = gtsam.GncLMOptimizer(graph, start, params)
-        gnc.setInlierCostThresholds(threshold)
-        t0 = time.perf_counter()
-        estimate = gnc.optimize()
-        log.debug("pose graph: GNC %.1f s", time.perf_counter() - t0)
-        return estimate, np.asarray(gnc.getWeights())
+        estimate = start
+        u2 = np.array([gaussian[n].error(estimate) for n in robust])
+        tls = c.loss == "tls"
+        top = float(u2.max()) if len(u2) else 0.0
+        if (tls and 2 * top <= threshold) or (not tls and 2 * top <= threshold) or not robust:
+            return estimate, weights  # every robust edge is already an inlier: nothing to do
+        mu = threshold / (2 * top - threshold) if tls else 2 * top / threshold
+        t0, previous = time.perf_counter(), None
+        for step in range(c.gnc_max_iterations):
+            if tls:  # closed-form TLS weights at this mu
+                lo, hi = mu / (mu + 1) * threshold, (mu + 1) / mu * threshold
+                w = np.clip(np.sqrt(threshold * mu * (mu + 1) / np.maximum(u2, 1e-300)) - mu, 0.0, 1.0)
+                w = np.where(u2 <= lo, 1.0, np.where(u2 >= hi, 0.0, w))
+            else:  # Geman-McClure
+                w = (mu * threshold / (u2 + mu * threshold)) ** 2
+            weighted = gtsam.NonlinearFactorGraph(known)
+            for n, wn in zip(robust, w):
+                if wn > 1e-8:
+                    e = self.edges.get(ids[n])
+                    info = (e.information if e is not None else self.priors[ids[n]].information) * wn
+                    weighted.add(gtsam.BetweenFactorPose3(e.i, e.j, _pose3(e.T_ij), self._noise(info, False))
+                                 if e is not None else
+                                 gtsam.PriorFactorPose3(self.priors[ids[n]].key, _pose3(self.priors[ids[n]].T_world),
+                                                        self._noise(info, False)))
+            estimate = gtsam.LevenbergMarquardtOptimizer(weighted, estimate, inner).optimize()
+            u2 = np.array([gaussian[n].error(estimate) for n in robust])
+            cost = weighted.error(estimate)
+            binary = tls and np.all((w < 1e-3) | (w > 1 - 1e-3))
+            # the cost only says "done" once the surrogate is close to the real loss (mu >= 1): at small
+            # mu all weights are alike and warm-started solves barely change the cost
+            settled = previous is not None and abs(previous - cost) <= c.gnc_cost_tol * max(previous, 1e-12)
+            if binary or (settled and (mu >= 1 if tls else mu <= 1)):
+                break
+            previous = cost
+            if tls:
+                mu = (math.sqrt(mu) * c.gnc_mu_step if c.gnc_scheduler == "superlinear" and mu < 1
+                      else mu * c.gnc_mu_step)
+            else:
+                mu = max(1.0, mu / c.gnc_mu_step)
+        weights[robust] = w
+        log.debug("pose graph: GNC %d steps, %.1f s", step + 1, time.perf_counter() - t0)
+        return estimate, weights
 
     def update(self) -> GraphResult:
         """Incremental path (iSAM2): add the edges, priors and poses new since the last call.

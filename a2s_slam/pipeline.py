@@ -185,14 +185,26 @@ def place_walkthrough(walk: Track) -> dict[int, np.ndarray]:
     return {kf.key: walk.odometry.T_odom_cam[kf.index] for kf in walk.keyframes}
 
 
+def verification_hash(config: LoopConfig) -> str:
+    """Hash of the loop settings a verdict depends on: all but those that choose pairs or place videos
+    (so a new setting counts unless it is listed here)."""
+    choosing = {"proposer_stride", "retrieval_top_k", "retrieval_top_k_same_video", "min_similarity",
+                "proximity_radius", "proximity_angle_deg", "proximity_top_k", "min_frame_gap",
+                "placement_tolerance_m", "placement_tolerance_deg", "min_placement_support"}
+    return hashlib.sha256(json.dumps(config.model_dump(exclude=choosing), sort_keys=True).encode()).hexdigest()[:16]
+
+
 def verify_pairs(ws: Workspace, pairs, by_key, config: RegisterConfig) -> list[Verification]:
     """Verify each candidate pair, reusing earlier sessions' verdicts for the same frames and config."""
-    rel = f"registration/cache/verified-{config_hash(config.loops)}-{config_hash(config.features)}.json"
+    rel = f"registration/cache/verified-{verification_hash(config.loops)}-{config_hash(config.features)}.json"
     cache = json.loads((ws.path / rel).read_text()) if (ws.path / rel).is_file() else {}
-    out = []
+    out, saved = [], time.monotonic()
     with progress() as bar:
         task = bar.add_task("verifying loop candidates", total=len(pairs))
         for a, b, how in pairs:
+            if time.monotonic() - saved > 60:  # an interrupted session keeps the verdicts it reached
+                ws.write_file(rel, json.dumps(cache).encode())
+                saved = time.monotonic()
             (ta, ka), (tb, kb) = by_key[a], by_key[b]
             tag = f"{ta.checksum[:12]}:{ka.index}|{tb.checksum[:12]}:{kb.index}"
             if tag in cache:

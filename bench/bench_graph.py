@@ -8,7 +8,9 @@ odometry, j = i + 1, as known inliers). False loops join uniformly random vertex
 box (centred, +-half its extent) and the information of a randomly chosen true loop. Seeded.
 
 Cost ratio = cost of the clean graph's edges at the GNC solution / the same at the clean LM
-solution (GTSAM's error, 0.5 * sum of squared Mahalanobis errors). Both run in this process, so the
+solution (GTSAM's error, 0.5 * sum of squared Mahalanobis errors); cost_ratio_best divides by the
+lower of that and the clean graph's cost through the robust back end (plain LM can stop in a poor
+local minimum). Both run in this process, so the
 time ratio GNC / clean LM is meaningful on a noisy machine. Also: incremental (iSAM2, the graph fed
 in four sessions by vertex id) against batch LM with the same kernel.
 
@@ -73,8 +75,16 @@ def bench_graph(name: str, fractions: list[float], seed: int) -> dict:
     P = np.array([T[:3, 3] for T in base.poses.values()])
     row = dict(vertices=len(clean.initial), edges=len(clean.edges), loops=n_loops, lm_cost=cost_clean,
                lm_seconds=t_lm, lm_iterations=base.iterations, runs=[])
-    print(f"{name}: {row['vertices']} vertices, {row['edges']} edges; clean LM cost {cost_clean:.6g} in {t_lm:.2f} s",
-          flush=True)
+    # The clean graph through the robust back end too: plain LM can stop in a poor local minimum
+    # (sphere_bignoise), so "the clean graph's optimised cost" is the lower of the two.
+    t = time.perf_counter()
+    robust_clean = PoseGraph.from_g2o(path, GraphConfig())
+    rc = robust_clean.optimize()
+    row.update(robust_clean_cost=clean.cost(rc.poses, clean_ids), robust_clean_seconds=time.perf_counter() - t,
+               robust_clean_rejected=len(rc.rejected))
+    best = min(cost_clean, row["robust_clean_cost"])
+    print(f"{name}: {row['vertices']} vertices, {row['edges']} edges; clean LM cost {cost_clean:.6g} in {t_lm:.2f} s; "
+          f"clean through the robust back end {row['robust_clean_cost']:.6g} ({len(rc.rejected)} rejected)", flush=True)
     for f in fractions:
         graph = PoseGraph.from_g2o(path, GraphConfig())
         false = set(add_false_loops(graph, f, P.max(0) - P.min(0), seed))
@@ -84,11 +94,13 @@ def bench_graph(name: str, fractions: list[float], seed: int) -> dict:
         rejected = set(res.rejected)
         run = dict(fraction=f, false_loops=len(false), flagged=len(rejected & false),
                    recall=len(rejected & false) / max(len(false), 1), false_positives=len(rejected - false),
-                   cost_ratio=graph.cost(res.poses, clean_ids) / cost_clean, gnc_seconds=t_gnc,
+                   cost_ratio=graph.cost(res.poses, clean_ids) / cost_clean,
+                   cost_ratio_best=graph.cost(res.poses, clean_ids) / best, gnc_seconds=t_gnc,
                    time_ratio=t_gnc / t_lm, scale=res.scale, chi2_threshold=res.chi2_threshold)
         row["runs"].append(run)
         print(f"  +{f:.0%} false loops ({len(false)}): flagged {run['flagged']} ({run['recall']:.1%}), "
-              f"{run['false_positives']} true edges rejected, cost ratio {run['cost_ratio']:.5f}, "
+              f"{run['false_positives']} true edges rejected, cost ratio {run['cost_ratio']:.5f} "
+              f"(to the better clean solution {run['cost_ratio_best']:.5f}), "
               f"GNC {t_gnc:.1f} s = {run['time_ratio']:.1f}x LM", flush=True)
     return row
 

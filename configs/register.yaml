@@ -68,7 +68,7 @@ graph:
   gnc_cost_tol: 0.0001
   gnc_scheduler: superlinear
   gnc_mu_step: 1.4
-  gnc_inner_iterations: 10
+  gnc_inner_iterations: 30
   gnc_inner_tol: 0.001
   relative_error_tol: 1.0e-05
   anchor_sigma: 1.0e-06

@@ -189,3 +189,23 @@ def test_a_false_loop_in_the_pipeline_is_rejected_and_reported(registered, tmp_p
     for name in ("walk", "day2"):
         np.testing.assert_allclose(load_registration(ws)[name].T_world_cam[:, :3, 3],
                                    load_registration(batch_ws)[name].T_world_cam[:, :3, 3], atol=0.01)
+
+
+def test_settings_that_only_place_videos_reuse_the_verdicts(registered, tmp_path, monkeypatch):
+    import a2s_slam.pipeline as pipeline
+
+    batch_ws, _ = registered
+    shutil.copytree(batch_ws.path, tmp_path / "ws")
+    ws = Workspace(tmp_path / "ws")
+
+    def no_verification(*args, **kwargs):
+        raise AssertionError("a pair was verified again")
+
+    monkeypatch.setattr(pipeline, "verify", no_verification)
+    config = RegisterConfig(walkthrough="walk")
+    config.loops.placement_tolerance_m = 0.2
+    config.loops.min_placement_support = 1
+    assert pipeline.verification_hash(config.loops) == pipeline.verification_hash(RegisterConfig().loops)
+    register(ws, config)  # every verdict from the cache
+    config.loops.min_icp_fitness = 0.6  # a verification setting: a new verdict cache
+    assert pipeline.verification_hash(config.loops) != pipeline.verification_hash(RegisterConfig().loops)
