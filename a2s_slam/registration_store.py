@@ -76,5 +76,8 @@ def load_registration(ws: Workspace) -> dict[str, VideoRegistration]:
 
 def graph_files(ws: Workspace) -> tuple[Path, dict[int, tuple[str, int]]]:
     """The g2o file of the pose graph and the map from its vertex ids to (video, frame index)."""
-    keys = json.loads((ws.path / ROOT / "graph_keys.json").read_text())
+    path = ws.path / ROOT / "graph_keys.json"
+    if not path.is_file():
+        raise A2SError(f"{ws.path}: no pose graph ({path.name} is missing); run a2s-register first")
+    keys = json.loads(path.read_text())
     return ws.path / ROOT / "graph.g2o", {int(k): (v[0], int(v[1])) for k, v in keys.items()}

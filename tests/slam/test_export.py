@@ -211,3 +211,13 @@ def test_keyframe_points_keep_the_first_point_per_voxel_however_often_they_are_c
     owner, points = results[0][:2]
     assert len(points) == len(voxel_keys(np.concatenate([b[1] for b in batches]), 0.2))
     assert np.all(np.diff(owner) >= 0) and set(owner) <= set(range(1, 9))
+
+
+def test_graph_files_of_an_unregistered_workspace_say_what_to_do(tmp_path):
+    from a2s_slam.capture.workspace import Workspace
+    from a2s_slam.errors import A2SError
+    from a2s_slam.registration_store import graph_files
+
+    ws = Workspace(tmp_path / "ws", create=True)
+    with pytest.raises(A2SError, match="run a2s-register"):
+        graph_files(ws)

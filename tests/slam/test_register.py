@@ -209,3 +209,21 @@ def test_settings_that_only_place_videos_reuse_the_verdicts(registered, tmp_path
     register(ws, config)  # every verdict from the cache
     config.loops.min_icp_fitness = 0.6  # a verification setting: a new verdict cache
     assert pipeline.verification_hash(config.loops) != pipeline.verification_hash(RegisterConfig().loops)
+
+
+def test_depth_consistency_prefers_the_true_poses(sevenscenes_slice, tmp_path):
+    """Without a reference: frame pairs agree better under the 7-Scenes poses than under the same poses
+    with one frame moved by 5 cm."""
+    from a2s_slam.evaluate import depth_consistency, overlapping_pairs
+
+    ws = Workspace(tmp_path / "ws", create=True)
+    ingest(ws, open_capture(sevenscenes_slice), "kitchen", IngestConfig(fps=0))
+    true = {"kitchen": ws.video("kitchen").poses("reference")}
+    pairs = overlapping_pairs(ws, [true], 6, seed=1)
+    assert len(pairs) == 6 and all(abs(ka - kb) >= 10 for _, ka, _, kb in pairs)
+    moved = {"kitchen": true["kitchen"].copy()}
+    for _, _, _, kb in pairs:
+        moved["kitchen"][kb, :3, 3] += [0.05, 0.0, 0.0]
+    good, bad = depth_consistency(ws, true, pairs), depth_consistency(ws, moved, pairs)
+    assert good["pairs"] == bad["pairs"] == 6
+    assert good["fitness"] > 0.7 and bad["fitness"] < good["fitness"] - 0.1  # 0.82 and 0.60 when written
