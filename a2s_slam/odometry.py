@@ -44,7 +44,9 @@ class OdometryConfig(StrictModel):
     # than one pair's ICP fit says (on 7-Scenes, 3 gave ATE 5.5 cm where 100 gave 10 cm)
     refine_edges: bool = True  # refine each KISS-ICP keyframe-to-keyframe pose with point-to-plane ICP ...
     refine_voxels: list[float] = [0.02, 0.01]  # m: ... coarse to fine at these voxel sizes
-    device_effective_points: float = 30.0  # the same for edges from the phone's poses (locally more precise)
+    # the same for edges from the phone's poses (ARKit is locally far more precise than ICP): 300 against 30
+    # gave 1.0 against 1.1 cm on the Record3D halves and 1.1 against 1.4 cm on the synthetic demo
+    device_effective_points: float = 300.0
 
 
 @dataclass

@@ -6,7 +6,8 @@ frame). Registration sees each half's poses only relative to its first frame (od
 places the second half against the first is measured against where the phone put it: ATE over all
 frames after one rigid alignment, and the second half's mean error.
 
-    python bench/bench_register_record3d.py     # writes bench/results/register_record3d.json
+    python bench/bench_register_record3d.py [--set KEY=VALUE ...] [--tag NAME]
+        # writes bench/results/register_record3d[-NAME].json
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from a2s_slam.capture.workspace import Workspace  # noqa: E402
 from a2s_slam.evaluate import align  # noqa: E402
 from a2s_slam.geometry import rotation_angle  # noqa: E402
 from a2s_slam.log import setup_logging  # noqa: E402
+from a2s_slam.config import load_config  # noqa: E402
 from a2s_slam.pipeline import RegisterConfig, register  # noqa: E402
 from a2s_slam.registration_store import load_registration  # noqa: E402
 
@@ -49,16 +51,22 @@ def split() -> list[Path]:
 
 
 def main():
+    import argparse
+    p = argparse.ArgumentParser()
+    p.add_argument("--set", action="append", default=[], dest="overrides", help="register config override")
+    p.add_argument("--tag", default="", help="suffix of the result file")
+    args = p.parse_args()
+    config = load_config(RegisterConfig, None, args.overrides + ["walkthrough=first"])
     setup_logging()
     shutil.rmtree(WORK, ignore_errors=True)
     ws = Workspace(WORK / "ws", create=True)
     for d in split():
         ingest(ws, open_capture(d), d.name, IngestConfig())
     t = time.perf_counter()
-    report = register(ws, RegisterConfig(walkthrough="first"))
+    report = register(ws, config)
     seconds = time.perf_counter() - t
     regs = load_registration(ws)
-    result = {"register_s": seconds, "videos": report["videos"], "edges": report["edges"] | {"verification_failures": None}}
+    result = {"overrides": args.overrides, "register_s": seconds, "videos": report["videos"], "edges": report["edges"] | {"verification_failures": None}}
     if all(r.state == "registered" for r in regs.values()):
         est = np.concatenate([regs[n].T_world_cam for n in ("first", "second")])
         phone = np.concatenate([ws.video(n).poses("device") for n in ("first", "second")])
@@ -72,7 +80,7 @@ def main():
               f"{100 * result['second_half_translation_m']:.1f} cm, {result['second_half_rotation_deg']:.2f} deg")
     else:
         print("not registered:", {n: r.reason for n, r in regs.items() if r.state != "registered"})
-    out = ROOT / "bench" / "results" / "register_record3d.json"
+    out = ROOT / "bench" / "results" / f"register_record3d{'-' + args.tag if args.tag else ''}.json"
     out.write_text(json.dumps(result, indent=2))
     print(f"wrote {out}")
 

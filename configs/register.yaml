@@ -21,7 +21,7 @@ odometry:
   refine_voxels:
   - 0.02
   - 0.01
-  device_effective_points: 30.0
+  device_effective_points: 300.0
 features:
   backend: xfeat
   max_keypoints: 1024
