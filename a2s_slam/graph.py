@@ -187,13 +187,14 @@ class PoseGraph:
                   gtsam.noiseModel.mEstimator.Cauchy).Create(c.robust_k * math.sqrt(scale))
         return gtsam.noiseModel.Robust.Create(kernel, gaussian)
 
-    def _factor(self, id_: int, robust_kernels: bool, scale: float = 1.0):
+    def _factor(self, id_: int, robust_kernels: bool, scale: float = 1.0, weight: float = 1.0):
+        """The GTSAM factor of an edge or prior; ``weight`` scales its information (GNC's weights)."""
         if id_ in self.edges:
             e = self.edges[id_]
-            noise = self._noise(e.information, robust_kernels and e.robust, scale)
+            noise = self._noise(e.information * weight, robust_kernels and e.robust, scale)
             return gtsam.BetweenFactorPose3(e.i, e.j, _pose3(e.T_ij), noise)
         p = self.priors[id_]
-        noise = self._noise(p.information, robust_kernels and p.robust, scale)
+        noise = self._noise(p.information * weight, robust_kernels and p.robust, scale)
         return gtsam.PriorFactorPose3(p.key, _pose3(p.T_world), noise)
 
     def _is_robust(self, id_: int) -> bool:
@@ -320,7 +321,7 @@ class PoseGraph:
         u2 = np.array([gaussian[n].error(estimate) for n in robust])
         tls = c.loss == "tls"
         top = float(u2.max()) if len(u2) else 0.0
-        if (tls and 2 * top <= threshold) or (not tls and 2 * top <= threshold) or not robust:
+        if not robust or 2 * top <= threshold:
             return estimate, weights  # every robust edge is already an inlier: nothing to do
         mu = threshold / (2 * top - threshold) if tls else 2 * top / threshold
         t0, previous = time.perf_counter(), None
@@ -334,12 +335,7 @@ class PoseGraph:
             weighted = gtsam.NonlinearFactorGraph(known)
             for n, wn in zip(robust, w):
                 if wn > 1e-8:
-                    e = self.edges.get(ids[n])
-                    info = (e.information if e is not None else self.priors[ids[n]].information) * wn
-                    weighted.add(gtsam.BetweenFactorPose3(e.i, e.j, _pose3(e.T_ij), self._noise(info, False))
-                                 if e is not None else
-                                 gtsam.PriorFactorPose3(self.priors[ids[n]].key, _pose3(self.priors[ids[n]].T_world),
-                                                        self._noise(info, False)))
+                    weighted.add(self._factor(ids[n], False, weight=float(wn)))
             estimate = gtsam.LevenbergMarquardtOptimizer(weighted, estimate, inner).optimize()
             u2 = np.array([gaussian[n].error(estimate) for n in robust])
             cost = weighted.error(estimate)
