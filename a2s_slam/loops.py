@@ -18,8 +18,7 @@ import poselib
 
 from a2s_slam.config import StrictModel
 from a2s_slam.features import Features, match
-from a2s_slam.geometry import rotation_angle
-from a2s_slam.pointcloud import icp_cloud, icp_information, point_to_plane
+from a2s_slam.pointcloud import icp_cloud, icp_information, point_to_plane, refine_point_to_plane
 
 
 class LoopConfig(StrictModel):
@@ -171,9 +170,9 @@ def _refine_icp(a: Keyframe, b: Keyframe, T_init: np.ndarray, stats: dict, confi
                          f"{config.max_icp_correction})")):
         if bad:
             return Verification(a.key, b.key, False, reason, stats=stats)
-    for voxel in config.icp_refine_voxels:  # the gate passed: refine coarse to fine
-        T_ab = np.asarray(point_to_plane(b.icp_cloud(voxel), a.icp_cloud(voxel), T_ab, 2 * voxel,
-                                         config.icp_iterations).transformation)
+    voxels = config.icp_refine_voxels  # the gate passed: refine coarse to fine
+    T_ab = refine_point_to_plane([a.icp_cloud(v) for v in voxels], [b.icp_cloud(v) for v in voxels], T_ab, voxels,
+                                 config.icp_iterations)
     info, _ = icp_information(np.asarray(target.points), np.asarray(source.points), T_ab, config.icp_max_distance,
                               config.point_sigma, config.effective_points)
     return Verification(a.key, b.key, True, "", T_ab, info, stats)

@@ -13,7 +13,7 @@ import hashlib
 import io
 import json
 import time
-from collections import Counter, deque
+from collections import Counter
 from contextlib import contextmanager
 from dataclasses import dataclass
 
