@@ -364,19 +364,19 @@ def frame_poses(tracks, poses, states, T_scene_world) -> list[VideoRegistration]
 
 def make_report(tracks, pairs, checks, placement, result, edge_ids, states, floor, timings) -> dict:
     track_of = {kf.key: t.name for t in tracks for kf in t.keyframes}
+    def loop(c, accepted, rejected_by, weight=None, residual_deg=None, residual_m=None):
+        return {"a": [track_of[c.a], c.a % KEY_STRIDE], "b": [track_of[c.b], c.b % KEY_STRIDE],
+                "accepted": accepted, "rejected_by": rejected_by, "weight": weight, "residual_deg": residual_deg,
+                "residual_m": residual_m, **c.stats}
+
     loops = []
     for i, c in edge_ids.items():
         rot, trans = result.residuals[i]
         accepted = bool(result.inlier.get(i, False))
-        loops.append({"a": [track_of[c.a], c.a % KEY_STRIDE], "b": [track_of[c.b], c.b % KEY_STRIDE],
-                      "accepted": accepted, "rejected_by": None if accepted else "graph",
-                      "weight": result.weights.get(i), "residual_deg": float(np.degrees(rot)), "residual_m": trans,
-                      **c.stats})
+        loops.append(loop(c, accepted, None if accepted else "graph", result.weights.get(i), float(np.degrees(rot)),
+                          trans))
     for i in sorted(placement.inconsistent):  # verified, but against where the other loops put the video
-        c = checks[i]
-        loops.append({"a": [track_of[c.a], c.a % KEY_STRIDE], "b": [track_of[c.b], c.b % KEY_STRIDE],
-                      "accepted": False, "rejected_by": "placement", "weight": None, "residual_deg": None,
-                      "residual_m": None, **c.stats})
+        loops.append(loop(checks[i], False, "placement"))
     failed = Counter(c.reason.split(" (")[0] for c in checks if not c.ok)
     n_frames = sum(len(t.video) for t in tracks)
     return {
