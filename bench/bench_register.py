@@ -15,7 +15,6 @@ from __future__ import annotations
 import json
 import os
 import resource
-import shutil
 import sys
 import time
 from pathlib import Path
@@ -24,14 +23,10 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from a2s_slam.capture import open_capture  # noqa: E402
-from a2s_slam.capture.ingest import IngestConfig, ingest  # noqa: E402
 from a2s_slam.capture.workspace import Workspace  # noqa: E402
-from a2s_slam.config import load_config  # noqa: E402
 from a2s_slam.evaluate import align, depth_consistency, overlapping_pairs, registration_errors  # noqa: E402
-from a2s_slam.log import setup_logging  # noqa: E402
-from a2s_slam.pipeline import RegisterConfig, register  # noqa: E402
 from a2s_slam.registration_store import load_registration  # noqa: E402
+from register_common import register_args, register_fresh, result_file  # noqa: E402
 
 DATA = ROOT.parent / "shared" / "data" / "7scenes-redkitchen"
 WORK = ROOT / "bench" / "work" / "register-7scenes"  # a fresh workspace every run: nothing cached
@@ -162,28 +157,16 @@ def sfm_baseline(ws: Workspace) -> dict:
 
 
 def main():
-    import argparse
-    p = argparse.ArgumentParser()
-    p.add_argument("--set", action="append", default=[], dest="overrides", help="register config override")
-    p.add_argument("--tag", default="", help="suffix of the result file")
-    args = p.parse_args()
-    config = load_config(RegisterConfig, None, args.overrides + ["walkthrough=kitchen0"])
-    setup_logging()
-    shutil.rmtree(WORK, ignore_errors=True)
-    ws = Workspace(WORK / "ws", create=True)
-    for path in cut_videos():
-        ingest(ws, open_capture(path), path.name, IngestConfig())
-    t = time.perf_counter()
-    report = register(ws, config)
-    seconds = time.perf_counter() - t
+    config, overrides, tag = register_args("kitchen0")
+    ws, report, seconds = register_fresh(WORK, cut_videos, config)
     ours = registration_errors(ws)
-    result = {"overrides": args.overrides, "videos": 4, "frames": report["frames"], "register_s": seconds,
+    result = {"overrides": overrides, "videos": 4, "frames": report["frames"], "register_s": seconds,
               "frames_per_second": report["frames"] / seconds, "timings_s": report["timings_s"],
               "edges": report["edges"] | {"verification_failures": None}, "ours": ours,
               "odometry_alone": odometry_alone(ws), "evo": evo_cross_check(ws), "consistency": consistency(ws),
               "sfm": sfm_baseline(ws),
               "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
-    out = ROOT / "bench" / "results" / f"register_7scenes{'-' + args.tag if args.tag else ''}.json"
+    out = result_file("register_7scenes", tag)
     out.write_text(json.dumps(result, indent=2))
     print(f"ours: ATE {100 * ours['ate_rmse_m']:.1f} cm; odometry alone: "
           f"{100 * result['odometry_alone']['ate_rmse_m']:.1f} cm; {result['frames_per_second']:.1f} frames/s")

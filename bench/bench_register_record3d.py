@@ -14,24 +14,17 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from a2s_slam.capture import open_capture  # noqa: E402
-from a2s_slam.capture.ingest import IngestConfig, ingest  # noqa: E402
-from a2s_slam.capture.workspace import Workspace  # noqa: E402
 from a2s_slam.evaluate import align  # noqa: E402
 from a2s_slam.geometry import rotation_angle  # noqa: E402
-from a2s_slam.log import setup_logging  # noqa: E402
-from a2s_slam.config import load_config  # noqa: E402
-from a2s_slam.pipeline import RegisterConfig, register  # noqa: E402
 from a2s_slam.registration_store import load_registration  # noqa: E402
+from register_common import register_args, register_fresh, result_file  # noqa: E402
 
 DATA = ROOT.parent / "shared" / "data" / "record3d-dance"
 WORK = ROOT / "bench" / "work" / "register-record3d"
@@ -51,22 +44,10 @@ def split() -> list[Path]:
 
 
 def main():
-    import argparse
-    p = argparse.ArgumentParser()
-    p.add_argument("--set", action="append", default=[], dest="overrides", help="register config override")
-    p.add_argument("--tag", default="", help="suffix of the result file")
-    args = p.parse_args()
-    config = load_config(RegisterConfig, None, args.overrides + ["walkthrough=first"])
-    setup_logging()
-    shutil.rmtree(WORK, ignore_errors=True)
-    ws = Workspace(WORK / "ws", create=True)
-    for d in split():
-        ingest(ws, open_capture(d), d.name, IngestConfig())
-    t = time.perf_counter()
-    report = register(ws, config)
-    seconds = time.perf_counter() - t
+    config, overrides, tag = register_args("first")
+    ws, report, seconds = register_fresh(WORK, split, config)
     regs = load_registration(ws)
-    result = {"overrides": args.overrides, "register_s": seconds, "videos": report["videos"], "edges": report["edges"] | {"verification_failures": None}}
+    result = {"overrides": overrides, "register_s": seconds, "videos": report["videos"], "edges": report["edges"] | {"verification_failures": None}}
     if all(r.state == "registered" for r in regs.values()):
         est = np.concatenate([regs[n].T_world_cam for n in ("first", "second")])
         phone = np.concatenate([ws.video(n).poses("device") for n in ("first", "second")])
@@ -80,7 +61,7 @@ def main():
               f"{100 * result['second_half_translation_m']:.1f} cm, {result['second_half_rotation_deg']:.2f} deg")
     else:
         print("not registered:", {n: r.reason for n, r in regs.items() if r.state != "registered"})
-    out = ROOT / "bench" / "results" / f"register_record3d{'-' + args.tag if args.tag else ''}.json"
+    out = result_file("register_record3d", tag)
     out.write_text(json.dumps(result, indent=2))
     print(f"wrote {out}")
 
