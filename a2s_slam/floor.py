@@ -18,6 +18,11 @@ class FloorConfig(StrictModel):
     max_tilt_deg: float = 30.0  # the floor's normal within this angle of the cameras' mean up direction
     min_fraction: float = 0.03  # the floor holds at least this fraction of the points
     max_planes: int = 6  # planes peeled off (walls, tables) while looking for the floor
+    floor_band: float = 0.25  # m: the floor is the largest plane at most this far above the lowest
+    # The chosen plane refit by least squares to every point within this distance of it, a few
+    # times: RANSAC's plane is fit to a few samples, and its inliers may be one piece of the floor.
+    refine_distance: float = 0.03  # m
+    refine_iterations: int = 3
 
 
 @dataclass
@@ -49,7 +54,7 @@ def estimate_floor(points_world: np.ndarray, T_world_cams: np.ndarray, config: F
     o3d.utility.random.seed(0)  # RANSAC: the same plane every run
     cloud = o3d_cloud(points_world).voxel_down_sample(config.voxel)
     total = len(cloud.points)
-    best = None
+    candidates = []  # (normal, height, fraction) of every near-horizontal plane large enough
     for _ in range(config.max_planes):
         if len(cloud.points) < 100:
             break
@@ -60,15 +65,34 @@ def estimate_floor(points_world: np.ndarray, T_world_cams: np.ndarray, config: F
             n, offset = -n, -offset
         fraction = len(inliers) / total
         tilt = np.degrees(np.arccos(np.clip(np.dot(n, up), -1, 1)))
-        height = -offset  # the plane's position along its normal
-        if tilt < config.max_tilt_deg and fraction >= config.min_fraction and (best is None or height < best[1]):
-            best = (n, height, fraction)
+        if tilt < config.max_tilt_deg and fraction >= config.min_fraction:
+            candidates.append((n, -offset, fraction))  # -offset: the plane's height along its normal
         cloud = cloud.select_by_index(inliers, invert=True)
-    if best is None:
+    if not candidates:
         return _frame(up, None, 0.0, "no floor plane found: z-up from the cameras' mean up direction, "
                                      "origin height unchanged")
-    n, height, fraction = best
+    # The floor: the largest of the planes near the lowest one (a slightly bent registration splits
+    # the floor into pieces at a few cm; a table top is far higher).
+    lowest = min(h for _, h, _ in candidates)
+    best = max((c for c in candidates if c[1] <= lowest + config.floor_band), key=lambda c: c[2])
+    points = np.asarray(o3d_cloud(points_world).voxel_down_sample(config.voxel).points)
+    n, height, fraction = refine_plane(points, *best, config)
     return _frame(n, height, fraction, f"floor plane: {100 * fraction:.0f}% of the walkthrough's points")
+
+
+def refine_plane(points: np.ndarray, n: np.ndarray, height: float, fraction: float,
+                 config: FloorConfig) -> tuple[np.ndarray, float, float]:
+    """Least-squares plane (SVD) through the points within ``refine_distance`` of n·x = height,
+    repeated; returns the normal (same side as n), height and the fraction of points it holds."""
+    for _ in range(config.refine_iterations):
+        near = points[np.abs(points @ n - height) < config.refine_distance]
+        if len(near) < 3:
+            break
+        centre = near.mean(0)
+        normal = np.linalg.svd(near - centre, full_matrices=False)[2][-1]
+        n = normal if normal @ n > 0 else -normal
+        height, fraction = float(centre @ n), len(near) / len(points)
+    return n, height, fraction
 
 
 def _frame(up: np.ndarray, height: float | None, fraction: float, note: str) -> Floor:

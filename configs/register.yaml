@@ -79,3 +79,6 @@ floor:
   max_tilt_deg: 30.0
   min_fraction: 0.03
   max_planes: 6
+  floor_band: 0.25
+  refine_distance: 0.03
+  refine_iterations: 3
