@@ -1,0 +1,51 @@
+"""Featuremetric refinement on a real 7-Scenes pair: it recovers a known perturbation."""
+
+import gtsam
+import numpy as np
+import torch
+from PIL import Image
+from support import SEVENSCENES, need
+
+from a2s_slam.featuremetric import FeaturemetricConfig, dense_features, refine, se3_exp
+from a2s_slam.geometry import rotation_angle
+
+
+def _frame(k: int):
+    root = need(SEVENSCENES)
+    rgb = np.array(Image.open(root / f"frame-{k:06d}.color.jpg").convert("RGB"))
+    depth = np.array(Image.open(root / f"frame-{k:06d}.depth.png")).astype(np.float64)
+    depth[depth == 65535] = 0  # 7-Scenes marks missing depth so
+    return rgb, depth / 1000.0, np.loadtxt(root / f"frame-{k:06d}.pose.txt")
+
+
+def test_se3_exp_is_gtsams_expmap():
+    xi = np.array([0.3, -0.2, 0.1, 0.5, -1.0, 2.0])
+    assert np.allclose(se3_exp(torch.tensor(xi)).numpy(), gtsam.Pose3.Expmap(xi).matrix(), atol=1e-12)
+    assert np.allclose(se3_exp(torch.zeros(6, dtype=torch.float64)).numpy(), np.eye(4))
+
+
+def test_refinement_recovers_a_perturbation_on_a_real_pair():
+    (rgb_i, depth_i, T_wi), (rgb_j, _, T_wj) = _frame(0), _frame(20)  # 0.67 s apart
+    K = np.loadtxt(need(SEVENSCENES) / "camera-intrinsics.txt")
+    T_true = np.linalg.inv(T_wi) @ T_wj
+    config = FeaturemetricConfig()
+    fi, fj = dense_features(rgb_i, config), dense_features(rgb_j, config)
+    assert tuple(fi.map.shape) == (64, 60, 80)  # 64 channels at 1/8 of 640 x 480
+    perturbation = gtsam.Pose3.Expmap(np.r_[np.radians([1.2, -1.2, 1.0]), [0.02, 0.015, -0.015]]).matrix()
+    start = T_true @ perturbation  # 2.0 deg, 2.9 cm off
+
+    result = refine(fi, fj, depth_i, K, K, start, config)
+
+    def error(T):
+        E = np.linalg.inv(T_true) @ T
+        return np.linalg.norm(E[:3, 3]), np.degrees(rotation_angle(E[:3, :3]))
+
+    t0, r0 = error(start)
+    t1, r1 = error(result.T_ij)
+    assert t0 > 0.025 and r0 > 1.9
+    # the reference poses themselves are good to about a centimetre (KinectFusion)
+    assert t1 < 0.01 and r1 < 0.5, f"{100 * t1:.2f} cm, {r1:.2f} deg after refinement"
+    assert result.converged and result.cost_final < result.cost_initial
+    assert result.inliers > 0.8 * result.points
+    assert np.allclose(result.information, result.information.T)
+    assert np.all(np.linalg.eigvalsh(result.information) > 0)
