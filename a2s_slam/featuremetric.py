@@ -26,6 +26,7 @@ from a2s_slam.features import _xfeat
 
 
 class FeaturemetricConfig(StrictModel):
+    enabled: bool = False  # a2s-register: a featuremetric edge beside every ICP loop edge
     width: int = 640  # image width given to XFeat; its dense map has width / 8 columns
     torch_threads: int = 1
     max_points: int = 3000  # frame i's pixels with depth, one per feature cell, subsampled to this many
@@ -66,7 +67,7 @@ def dense_features(rgb: np.ndarray, config: FeaturemetricConfig) -> DenseFeature
     torch.set_num_threads(config.torch_threads)
     xfeat = _xfeat(1024, 0.05)
     height, width = rgb.shape[:2]
-    x = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1)[None].float() / 255.0
+    x = torch.from_numpy(np.array(rgb)).permute(2, 0, 1)[None].float() / 255.0
     h = max(32, round(height * config.width / width / 32) * 32)  # XFeat wants multiples of 32
     x = F.interpolate(x, size=(h, config.width), mode="bilinear", antialias=True, align_corners=False)
     with torch.no_grad():
@@ -112,32 +113,33 @@ def _sample(features: DenseFeatures, uv: torch.Tensor) -> torch.Tensor:
     return (1 - ay) * ((1 - ax) * f00 + ax * f01) + ay * ((1 - ax) * f10 + ax * f11)
 
 
-def source_points(features: DenseFeatures, depth: np.ndarray, K: np.ndarray,
+def source_points(features: DenseFeatures, depth: np.ndarray, K: np.ndarray, K_depth: np.ndarray,
                   config: FeaturemetricConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Frame i's pixels at the feature cells' centres with valid depth: (uv (N, 2), X (N, 3))."""
+    """Frame i's pixels at the feature cells' centres with valid depth: (uv (N, 2), X (N, 3)). The
+    depth is read where each pixel's ray meets the depth image (``K_depth``: its intrinsics)."""
     width, height = features.image_size
     h, w = features.map.shape[1:]
-    u = (np.arange(w) + 0.5) * width / w - 0.5
-    v = (np.arange(h) + 0.5) * height / h - 0.5
-    uu, vv = np.meshgrid(u, v)
-    sy, sx = depth.shape[0] / height, depth.shape[1] / width  # depth may be smaller than the image
-    z = depth[np.clip(np.round(vv * sy).astype(int), 0, depth.shape[0] - 1),
-              np.clip(np.round(uu * sx).astype(int), 0, depth.shape[1] - 1)].astype(np.float64)
+    uu, vv = np.meshgrid((np.arange(w) + 0.5) * width / w - 0.5, (np.arange(h) + 0.5) * height / h - 0.5)
+    rx, ry = (uu - K[0, 2]) / K[0, 0], (vv - K[1, 2]) / K[1, 1]
+    du = np.round(rx * K_depth[0, 0] + K_depth[0, 2]).astype(int)
+    dv = np.round(ry * K_depth[1, 1] + K_depth[1, 2]).astype(int)
+    inside = (du >= 0) & (du < depth.shape[1]) & (dv >= 0) & (dv < depth.shape[0])
+    z = np.zeros(uu.shape)
+    z[inside] = depth[dv[inside], du[inside]]
     keep = (z > config.min_depth) & (z < config.max_depth) & np.isfinite(z)
-    uv = np.stack([uu[keep], vv[keep]], 1)
-    z = z[keep]
+    uv, rays, z = np.stack([uu[keep], vv[keep]], 1), np.stack([rx[keep], ry[keep]], 1), z[keep]
     if len(uv) > config.max_points:
         pick = np.random.default_rng(0).choice(len(uv), config.max_points, replace=False)
-        uv, z = uv[pick], z[pick]
-    X = np.stack([(uv[:, 0] - K[0, 2]) / K[0, 0] * z, (uv[:, 1] - K[1, 2]) / K[1, 1] * z, z], 1)
-    return uv, X
+        uv, rays, z = uv[pick], rays[pick], z[pick]
+    return uv, np.column_stack([rays * z[:, None], z])
 
 
 def refine(fi: DenseFeatures, fj: DenseFeatures, depth_i: np.ndarray, K_i: np.ndarray, K_j: np.ndarray,
-           T_ij: np.ndarray, config: FeaturemetricConfig) -> FeaturemetricResult:
-    """Refine the pose of j in i's frame so that frame i's features land on the same features in j."""
+           T_ij: np.ndarray, config: FeaturemetricConfig, K_depth_i: np.ndarray | None = None) -> FeaturemetricResult:
+    """Refine the pose of j in i's frame so that frame i's features land on the same features in j.
+    ``K_i``, ``K_j``: the images' intrinsics; ``K_depth_i``: frame i's depth image's (default ``K_i``)."""
     torch.set_num_threads(config.torch_threads)
-    uv, X = source_points(fi, depth_i, K_i, config)
+    uv, X = source_points(fi, depth_i, K_i, K_i if K_depth_i is None else K_depth_i, config)
     if len(X) < 10:
         return FeaturemetricResult(T_ij, np.zeros((6, 6)), np.inf, np.inf, 0, 0, 0, False)
     d = torch.float64

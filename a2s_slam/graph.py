@@ -45,8 +45,15 @@ class GraphConfig(StrictModel):
     # squared Mahalanobis error of the robust edges over the median of chi2_6 (5.35), corrected for
     # the graph's redundancy (see residual_scale). False: trust the stated covariances (s = 1).
     estimate_scale: bool = True
+    # Options measured on the g2o benchmarks and left off by default (docs/graph.md, "What did not
+    # work"): a floor under s (1: never reject what the stated covariances accept), s re-estimated at
+    # every GNC step (fixes torus3D at 30 % false loops, breaks torus3D at 10 % and parking-garage),
+    # and a second robust LM from the least-squares solution (keeps the lower robust cost).
+    min_scale: float = 0.0
+    gnc_rescale: bool = False
     robust_kernel: Literal["huber", "cauchy", "none"] = "cauchy"  # kernel on robust edges in the first LM
     robust_k: float = 4.1  # kernel width on the Mahalanobis norm (sqrt of chi2_6(0.99) = 4.1), times sqrt(s)
+    least_squares_start: bool = False
     reject_weight: float = 0.5  # robust edges whose final GNC weight is below this are rejected
     max_iterations: int = 100  # LM iterations (each solve, including each GNC inner solve)
     # GNC outer iterations. The superlinear schedule takes mu from 1e-6 to ~1 in 5 steps and to
@@ -247,13 +254,23 @@ class PoseGraph:
         lm = gtsam.LevenbergMarquardtOptimizer(graph, values, self._lm_params())
         estimate = lm.optimize()
         iterations = lm.iterations()
+        if c.least_squares_start and c.robust_kernel != "none" and robust_ids:
+            # 1b. The same robust LM from the plain least-squares solution; keep the lower robust cost.
+            plain, _, _ = self._build(robust_kernels=False)
+            ls = gtsam.LevenbergMarquardtOptimizer(plain, values, self._lm_params()).optimize()
+            other = gtsam.LevenbergMarquardtOptimizer(graph, ls, self._lm_params()).optimize()
+            log.debug("pose graph: robust cost %.6g from the initial values, %.6g from least squares",
+                      graph.error(estimate), graph.error(other))
+            if graph.error(other) < graph.error(estimate):
+                estimate = other
         log.debug("pose graph: robust LM %d iterations, %.1f s", iterations, time.perf_counter() - t0)
         # 2. The inlier threshold: chi2_6(p), times the residual scale at the robust solution.
         scale = self.residual_scale(estimate, robust_ids)
         chi2 = scale * chi2_quantile(c.inlier_chi2_prob)
         # 3. GNC from the robust solution; odometry, anchors and gauge priors are known inliers.
         if gnc and robust_ids:
-            estimate, w = self._gnc(graph, ids, estimate, 0.5 * chi2)
+            estimate, w, threshold = self._gnc(graph, ids, estimate, 0.5 * chi2)
+            chi2, scale = 2 * threshold, 2 * threshold / chi2_quantile(c.inlier_chi2_prob)
             weights = {ids[n]: float(w[n]) for n in range(len(ids)) if self._is_robust(ids[n])}
             inlier = {i: weights[i] >= c.reject_weight for i in weights}
             # 4. Plain LM on the accepted edges and priors, from GNC's estimate.
@@ -284,28 +301,35 @@ class PoseGraph:
         return result
 
     def residual_scale(self, values: gtsam.Values, ids: list[int]) -> float:
-        """Robust scale s of the stated covariances (s > 1: they are over-confident).
-
-        s = median d^2 of ``ids`` / (median of chi2_6 * redundancy), where the redundancy
-        (m - n + c) / m (m edges and priors, n poses, c components) is the share of a least-squares
-        residual the fit leaves: in a graph with few loops the odometry absorbs most of each loop's
-        error, and without it the scale (so the threshold) would come out far too small.
-        """
+        """Robust scale s of the stated covariances (s > 1: they are over-confident) at ``values``."""
         if not self.config.estimate_scale or len(ids) < 5:
+            return 1.0
+        return self._scale_of([2.0 * self._factor(i, False).error(values) for i in ids])
+
+    def _scale_of(self, d2) -> float:
+        """s = median d^2 / (median of chi2_6 * redundancy), at least ``min_scale``.
+
+        The redundancy (m - n + c) / m (m edges and priors, n poses, c components) is the share of a
+        least-squares residual the fit leaves: in a graph with few loops the odometry absorbs most of
+        each loop's error, and without it the scale (so the threshold) would come out far too small.
+        """
+        if not self.config.estimate_scale or len(d2) < 5:
             return 1.0
         m = len(self.edges) + sum(p.kind != "anchor" for p in self.priors.values())
         redundancy = (m - len(self.initial) + len(_components(self.initial, self.edges.values()))) / m
-        d2 = [2.0 * self._factor(i, False).error(values) for i in ids]
-        return float(max(np.median(d2) / (chi2_quantile(0.5) * max(redundancy, 1e-3)), 1e-12))
+        return float(max(np.median(d2) / (chi2_quantile(0.5) * max(redundancy, 1e-3)), self.config.min_scale, 1e-12))
 
-    def _gnc(self, graph, ids: list[int], start: gtsam.Values, threshold: float) -> tuple[gtsam.Values, np.ndarray]:
+    def _gnc(self, graph, ids: list[int], start: gtsam.Values,
+             threshold: float) -> tuple[gtsam.Values, np.ndarray, float]:
         """GNC (TLS or GM; Yang et al., RA-L 2020) from ``start``: non-robust factors and gauge priors
         are known inliers; ``threshold`` is on GTSAM's factor error (0.5 d^2), so it is half the
         chi-square bound. Each outer step reweights the robust edges (a weight w scales an edge's
         information) and runs a short LM from the previous step's estimate. GTSAM's GncOptimizer starts
         every inner solve from the initial values instead, which made it 40-500x plain LM on the g2o
         benchmarks; warm starts need one or two LM iterations a step.
-        Returns the estimate and one weight per factor of ``graph`` (1 for known inliers)."""
+        With ``gnc_rescale`` the threshold follows the residual scale at each step's estimate.
+        Returns the estimate, one weight per factor of ``graph`` (1 for known inliers) and the final
+        threshold."""
         c = self.config
         robust = [n for n in range(len(ids)) if self._is_robust(ids[n])]
         gaussian = {n: self._factor(ids[n], False) for n in robust}
@@ -322,7 +346,7 @@ class PoseGraph:
         tls = c.loss == "tls"
         top = float(u2.max()) if len(u2) else 0.0
         if not robust or 2 * top <= threshold:
-            return estimate, weights  # every robust edge is already an inlier: nothing to do
+            return estimate, weights, threshold  # every robust edge is already an inlier: nothing to do
         mu = threshold / (2 * top - threshold) if tls else 2 * top / threshold
         t0, previous = time.perf_counter(), None
         for step in range(c.gnc_max_iterations):
@@ -340,6 +364,10 @@ class PoseGraph:
             u2 = np.array([gaussian[n].error(estimate) for n in robust])
             cost = weighted.error(estimate)
             binary = tls and np.all((w < 1e-3) | (w > 1 - 1e-3))
+            if c.gnc_rescale:  # the bound at this estimate: smaller once false loops stop bending it
+                rescaled = 0.5 * chi2_quantile(c.inlier_chi2_prob) * self._scale_of(2 * u2)
+                if abs(rescaled - threshold) > 1e-2 * threshold:
+                    threshold, binary, previous = rescaled, False, None
             # the cost only says "done" once the surrogate is close to the real loss (mu >= 1): at small
             # mu all weights are alike and warm-started solves barely change the cost
             settled = previous is not None and abs(previous - cost) <= c.gnc_cost_tol * max(previous, 1e-12)
@@ -352,8 +380,8 @@ class PoseGraph:
             else:
                 mu = max(1.0, mu / c.gnc_mu_step)
         weights[robust] = w
-        log.debug("pose graph: GNC %d steps, %.1f s", step + 1, time.perf_counter() - t0)
-        return estimate, weights
+        log.debug("pose graph: GNC %d steps, %.1f s, threshold %.3g", step + 1, time.perf_counter() - t0, threshold)
+        return estimate, weights, threshold
 
     def update(self) -> GraphResult:
         """Incremental path (iSAM2): add the edges, priors and poses new since the last call.

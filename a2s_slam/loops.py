@@ -59,6 +59,7 @@ class Keyframe:
     K_rgb: np.ndarray
     K_depth: np.ndarray
     depth: np.ndarray = field(repr=False, default=None)
+    dense: object = field(repr=False, default=None)  # featuremetric.DenseFeatures, when that step is on
     _icp_clouds: dict = field(repr=False, default_factory=dict)
 
     def icp_cloud(self, voxel: float) -> o3d.geometry.PointCloud:

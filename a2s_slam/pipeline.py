@@ -22,6 +22,7 @@ import numpy as np
 from a2s_slam.capture.workspace import StoredVideo, Workspace
 from a2s_slam.config import StrictModel, config_hash, dump
 from a2s_slam.errors import A2SError
+from a2s_slam.featuremetric import FeaturemetricConfig, dense_features, refine
 from a2s_slam.features import FeatureConfig, extract, from_npz, to_npz
 from a2s_slam.geometry import rotation_angle
 from a2s_slam.floor import FloorConfig, estimate_floor
@@ -40,6 +41,7 @@ class RegisterConfig(StrictModel):
     odometry: OdometryConfig = OdometryConfig()
     features: FeatureConfig = FeatureConfig()
     loops: LoopConfig = LoopConfig()
+    featuremetric: FeaturemetricConfig = FeaturemetricConfig()
     graph: GraphConfig = GraphConfig()
     floor: FloorConfig = FloorConfig()
 
@@ -105,15 +107,16 @@ def _register(ws: Workspace, names: list[str], walkthrough: str, config: Registe
         T_world = place_walkthrough(tracks[0])
         pairs = candidates([kf for t in tracks for kf in t.keyframes], T_world, config.loops)  # retrieval+proximity
         checks = verify_pairs(ws, pairs, by_key, config)  # geometric verification, ICP depth edges
+        dense = featuremetric_edges(ws, checks, by_key, config)  # dense feature alignment of verified pairs
     with _timed(timings, "graph"):
         placement = initial_placement(tracks, checks, config.loops)  # where each video's loops agree it is
-        graph, edge_ids = build_graph(tracks, checks, placement, config.graph)
+        graph, edge_ids, dense_ids = build_graph(tracks, checks, placement, dense, config.graph)
         result = graph.optimize()  # LM with robust loops, then GNC (TLS); odometry known inliers
     states = video_states(tracks, checks, placement, result, edge_ids)  # honest failure
     with _timed(timings, "floor"):
         floor = align_floor(tracks[0], result.poses, config.floor)  # gravity up, floor at z = 0
     registrations = frame_poses(tracks, result.poses, states, floor.T_scene_world)  # non-keyframes follow
-    report = make_report(tracks, pairs, checks, placement, result, edge_ids, states, floor, timings)
+    report = make_report(tracks, pairs, checks, placement, result, edge_ids, dense_ids, states, floor, timings)
     save_registration(ws, registrations, graph_in_scene_frame(graph, result, floor.T_scene_world),
                       {k: (by_key[k][0].name, by_key[k][1].index) for k in graph.initial}, report)
     return report
@@ -172,8 +175,9 @@ def cached_keyframes(ws, video, checksum, odometry: Odometry, number: int, confi
                 feats = extract(frame.rgb, config.features)
                 new.update({prefix + k: v for k, v in to_npz(feats).items()})
             points = frame_points(frame, config.odometry)
+            dense = dense_features(frame.rgb, config.featuremetric) if config.featuremetric.enabled else None
             out.append(Keyframe(number * KEY_STRIDE + index, video.name, index, feats, points, frame.K_rgb,
-                                frame.K_depth, frame.depth))
+                                frame.K_depth, frame.depth, dense))
             bar.advance(task)
     if new:
         _save_npz(ws, rel, **cached, **new)
@@ -218,6 +222,36 @@ def verify_pairs(ws: Workspace, pairs, by_key, config: RegisterConfig) -> list[V
                               "info": None if v.information is None else v.information.tolist()}
             v.stats["candidate"] = how
             out.append(v)
+            bar.advance(task)
+    ws.write_file(rel, json.dumps(cache).encode())
+    return out
+
+
+def featuremetric_edges(ws: Workspace, checks: list[Verification], by_key,
+                        config: RegisterConfig) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """Check index -> (T_ab, information) of the featuremetric refinement of each verified pair, from
+    its ICP pose (cached like the verdicts); empty when the step is off. Pairs that do not converge,
+    or whose frames lack depth or overlap, get no edge."""
+    fm = config.featuremetric
+    if not fm.enabled:
+        return {}
+    rel = (f"registration/cache/featuremetric-{config_hash(fm)}-{verification_hash(config.loops)}-"
+           f"{config_hash(config.features)}.json")
+    cache = json.loads((ws.path / rel).read_text()) if (ws.path / rel).is_file() else {}
+    out = {}
+    with progress() as bar:
+        task = bar.add_task("featuremetric refinement", total=sum(c.ok for c in checks))
+        for n, c in enumerate(checks):
+            if not c.ok:
+                continue
+            (ta, ka), (tb, kb) = by_key[c.a], by_key[c.b]
+            tag = f"{ta.checksum[:12]}:{ka.index}|{tb.checksum[:12]}:{kb.index}"
+            if tag not in cache:
+                r = refine(ka.dense, kb.dense, ka.depth, ka.K_rgb, kb.K_rgb, c.T_ab, fm, ka.K_depth)
+                cache[tag] = {"ok": r.converged and r.inliers >= 10, "T": r.T_ij.tolist(),
+                              "info": r.information.tolist(), "inliers": r.inliers, "iterations": r.iterations}
+            if cache[tag]["ok"]:
+                out[n] = (np.array(cache[tag]["T"]), np.array(cache[tag]["info"]))
             bar.advance(task)
     ws.write_file(rel, json.dumps(cache).encode())
     return out
@@ -283,10 +317,11 @@ def _agreeing(t: Track, hyps: list[np.ndarray], config: LoopConfig) -> list[int]
     return best
 
 
-def build_graph(tracks: list[Track], checks: list[Verification], placement: Placement,
-                config: GraphConfig) -> tuple[PoseGraph, dict[int, Verification]]:
+def build_graph(tracks: list[Track], checks: list[Verification], placement: Placement, dense: dict,
+                config: GraphConfig) -> tuple[PoseGraph, dict[int, Verification], dict[int, Verification]]:
     """Placed keyframes as poses; odometry edges (known inliers); verified loops that agree with the
-    placement (robust); the anchor."""
+    placement (robust), each with its featuremetric edge when there is one (robust); the anchor.
+    Returns the graph and the ids of its ICP and its featuremetric loop edges."""
     T_world = placement.T_world
     graph = PoseGraph(config)
     for t in tracks:
@@ -297,12 +332,14 @@ def build_graph(tracks: list[Track], checks: list[Verification], placement: Plac
             if t.key(e.i) in T_world:
                 graph.add_edge(Edge(t.key(e.i), t.key(e.j), e.T_ij, e.information, f"odometry-{t.odometry.source}",
                                     robust=False))
-    edge_ids = {}
+    edge_ids, dense_ids = {}, {}
     for i, c in enumerate(checks):
         if c.ok and c.a in T_world and c.b in T_world and i not in placement.inconsistent:
             edge_ids[graph.add_edge(Edge(c.a, c.b, c.T_ab, c.information, "loop-icp", robust=True))] = c
+            if i in dense:
+                dense_ids[graph.add_edge(Edge(c.a, c.b, *dense[i], "loop-featuremetric", robust=True))] = c
     graph.anchor(tracks[0].keyframes[0].key)
-    return graph, edge_ids
+    return graph, edge_ids, dense_ids
 
 
 def video_states(tracks, checks, placement: Placement, result, edge_ids) -> dict[str, dict]:
@@ -362,7 +399,7 @@ def frame_poses(tracks, poses, states, T_scene_world) -> list[VideoRegistration]
     return out
 
 
-def make_report(tracks, pairs, checks, placement, result, edge_ids, states, floor, timings) -> dict:
+def make_report(tracks, pairs, checks, placement, result, edge_ids, dense_ids, states, floor, timings) -> dict:
     track_of = {kf.key: t.name for t in tracks for kf in t.keyframes}
     def loop(c, accepted, rejected_by, weight=None, residual_deg=None, residual_m=None):
         return {"a": [track_of[c.a], c.a % KEY_STRIDE], "b": [track_of[c.b], c.b % KEY_STRIDE],
@@ -384,8 +421,14 @@ def make_report(tracks, pairs, checks, placement, result, edge_ids, states, floo
         "edges": {"odometry": sum(len(t.odometry.edges) for t in tracks), "candidates": len(pairs),
                   "verified": sum(c.ok for c in checks), "accepted_loops": sum(lp["accepted"] for lp in loops),
                   "rejected_loops": sum(not lp["accepted"] for lp in loops),
-                  "inconsistent_loops": len(placement.inconsistent), "verification_failures": dict(failed)},
+                  "inconsistent_loops": len(placement.inconsistent), "verification_failures": dict(failed),
+                  "featuremetric": len(dense_ids),
+                  "accepted_featuremetric": sum(bool(result.inlier.get(i, False)) for i in dense_ids)},
         "loops": loops,
+        "featuremetric_edges": [{"a": [track_of[c.a], c.a % KEY_STRIDE], "b": [track_of[c.b], c.b % KEY_STRIDE],
+                                 "accepted": bool(result.inlier.get(i, False)), "weight": result.weights.get(i),
+                                 "residual_deg": float(np.degrees(result.residuals[i][0])),
+                                 "residual_m": result.residuals[i][1]} for i, c in dense_ids.items()],
         "components": [sorted({track_of[k] for k in comp}) for comp in result.components],
         "graph": {"poses": len(result.poses), "cost_initial": result.cost_initial, "cost_final": result.cost_final,
                   "iterations": result.iterations, "seconds": result.seconds},

@@ -16,6 +16,7 @@ in four sessions by vertex id) against batch LM with the same kernel.
 
     python bench/bench_graph.py                         # every graph, f = 0.1 and 0.3
     python bench/bench_graph.py --graph parking-garage  # one graph; merges into the JSON
+    python bench/bench_graph.py --set gnc_rescale=true --tag rescale   # another GraphConfig
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+from a2s_slam.config import load_config  # noqa: E402
 from a2s_slam.geometry import pose_from_quat_trans  # noqa: E402
 from a2s_slam.graph import Edge, GraphConfig, PoseGraph  # noqa: E402
 
@@ -63,7 +65,7 @@ def pose_gap(a: dict, b: dict) -> tuple[float, float]:
     return float(rot), float(max(np.linalg.norm(a[k][:3, 3] - b[k][:3, 3]) for k in a))
 
 
-def bench_graph(name: str, fractions: list[float], seed: int) -> dict:
+def bench_graph(name: str, fractions: list[float], seed: int, config: GraphConfig) -> dict:
     path = DATA / f"{name}.g2o"
     clean = PoseGraph.from_g2o(path, GraphConfig(gnc=False, robust_kernel="none"))
     n_loops = sum(e.robust for e in clean.edges.values())
@@ -78,7 +80,7 @@ def bench_graph(name: str, fractions: list[float], seed: int) -> dict:
     # The clean graph through the robust back end too: plain LM can stop in a poor local minimum
     # (sphere_bignoise), so "the clean graph's optimised cost" is the lower of the two.
     t = time.perf_counter()
-    robust_clean = PoseGraph.from_g2o(path, GraphConfig())
+    robust_clean = PoseGraph.from_g2o(path, config)
     rc = robust_clean.optimize()
     row.update(robust_clean_cost=clean.cost(rc.poses, clean_ids), robust_clean_seconds=time.perf_counter() - t,
                robust_clean_rejected=len(rc.rejected))
@@ -86,7 +88,7 @@ def bench_graph(name: str, fractions: list[float], seed: int) -> dict:
     print(f"{name}: {row['vertices']} vertices, {row['edges']} edges; clean LM cost {cost_clean:.6g} in {t_lm:.2f} s; "
           f"clean through the robust back end {row['robust_clean_cost']:.6g} ({len(rc.rejected)} rejected)", flush=True)
     for f in fractions:
-        graph = PoseGraph.from_g2o(path, GraphConfig())
+        graph = PoseGraph.from_g2o(path, config)
         false = set(add_false_loops(graph, f, P.max(0) - P.min(0), seed))
         t = time.perf_counter()
         res = graph.optimize()
@@ -143,25 +145,32 @@ def main() -> None:
     ap.add_argument("--fractions", type=float, nargs="+", default=[0.1, 0.3])
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--incremental", default="parking-garage", help="graph for the iSAM2 check ('' to skip)")
+    ap.add_argument("--set", action="append", default=[], dest="overrides",
+                    help="GraphConfig override KEY=VALUE for the robust runs (YAML value)")
+    ap.add_argument("--tag", default="", help="results go to bench/results/graph-<tag>.json")
     args = ap.parse_args()
-    results = json.loads(OUT.read_text()) if OUT.exists() else {}
+    config = load_config(GraphConfig, None, args.overrides)
+    out = OUT.with_name(f"graph-{args.tag}.json") if args.tag else OUT
+    results = json.loads(out.read_text()) if out.exists() else {}
+    results["overrides"] = args.overrides
     results.setdefault("graphs", {})
     for name in args.graph or GRAPHS:
-        results["graphs"][name] = bench_graph(name, args.fractions, args.seed)
-        results["graphs"][name]["command"] = f"python bench/bench_graph.py --graph {name}"
-        save(results)  # after every graph: the big ones take many minutes
+        results["graphs"][name] = bench_graph(name, args.fractions, args.seed, config)
+        extra = "".join(f" --set {o}" for o in args.overrides) + (f" --tag {args.tag}" if args.tag else "")
+        results["graphs"][name]["command"] = f"python bench/bench_graph.py --graph {name}{extra}"
+        save(results, out)  # after every graph: the big ones take many minutes
     if args.incremental:
         results["incremental"] = bench_incremental(args.incremental)
-        save(results)
+        save(results, out)
 
 
-def save(results: dict) -> None:
+def save(results: dict, out: Path) -> None:
     results["machine"] = dict(python=platform.python_version(), processor=platform.processor(),
                               cpus=os.cpu_count())
-    OUT.parent.mkdir(parents=True, exist_ok=True)
-    tmp = OUT.with_suffix(".json.tmp")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(results, indent=2))
-    tmp.replace(OUT)
+    tmp.replace(out)
 
 if __name__ == "__main__":
     main()

@@ -55,13 +55,29 @@ loops:
   placement_tolerance_m: 0.15
   placement_tolerance_deg: 5.0
   min_placement_support: 2
+featuremetric:
+  enabled: false
+  width: 640
+  torch_threads: 1
+  max_points: 3000
+  min_depth: 0.1
+  max_depth: 5.0
+  iterations: 50
+  cauchy_scale: 0.5
+  lm_lambda: 0.001
+  tolerance: 1.0e-06
+  border: 4.0
+  effective_points: 0.1
 graph:
   gnc: true
   loss: tls
   inlier_chi2_prob: 0.99
   estimate_scale: true
+  min_scale: 0.0
+  gnc_rescale: false
   robust_kernel: cauchy
   robust_k: 4.1
+  least_squares_start: false
   reject_weight: 0.5
   max_iterations: 100
   gnc_max_iterations: 30

@@ -227,3 +227,23 @@ def test_depth_consistency_prefers_the_true_poses(sevenscenes_slice, tmp_path):
     good, bad = depth_consistency(ws, true, pairs), depth_consistency(ws, moved, pairs)
     assert good["pairs"] == bad["pairs"] == 6
     assert good["fitness"] > 0.7 and bad["fitness"] < good["fitness"] - 0.1  # 0.82 and 0.60 when written
+
+
+def test_featuremetric_switch_adds_one_edge_per_icp_loop(registered, tmp_path, monkeypatch):
+    import a2s_slam.pipeline as pipeline
+
+    batch_ws, batch = registered
+    shutil.copytree(batch_ws.path, tmp_path / "ws")
+    ws = Workspace(tmp_path / "ws")
+    monkeypatch.setattr(pipeline, "verify", lambda *a, **k: pytest.fail("a pair was verified again"))
+    config = RegisterConfig(walkthrough="walk")
+    config.featuremetric.enabled = True
+    report = register(ws, config)
+    icp_edges = len(batch["loops"]) - batch["edges"]["inconsistent_loops"]
+    assert batch["edges"]["featuremetric"] == 0 and batch["featuremetric_edges"] == []
+    # off: no such edge; on: one beside every ICP loop edge that converged (here all of them)
+    assert report["edges"]["featuremetric"] == len(report["featuremetric_edges"]) == icp_edges > 0
+    assert report["edges"]["accepted_featuremetric"] > 0
+    g2o = (ws.path / "registration" / "graph.g2o").read_text()
+    assert g2o.count("kind=loop-featuremetric") == icp_edges
+    assert report["videos"]["day2"]["state"] == "registered" and report["videos"]["office"]["state"] == "unregistered"
