@@ -171,7 +171,7 @@ def refine(fi: DenseFeatures, fj: DenseFeatures, depth_i: np.ndarray, K_i: np.nd
         cost = (valid.to(d) * 0.5 * c2 * torch.log1p(norm2 / c2)).sum() / max(int(valid.sum()), 1)
         return r, weight, valid, float(cost)
 
-    T_hat = torch.as_tensor(T_ij, dtype=d)
+    T_hat = torch.tensor(np.array(T_ij, dtype=np.float64))
     r, weight, valid, cost = evaluate(T_hat)
     cost_initial, lam, converged, it = cost, config.lm_lambda, False, 0
     H = np.zeros((6, 6))
