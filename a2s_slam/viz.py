@@ -48,17 +48,20 @@ def record_captures(ws: Workspace, out: Path, image_every: int = 5) -> Path:
     return _save(rec, out)
 
 
-EDGE_COLORS = {"odometry": [150, 150, 150], "loop": [40, 200, 60], "rejected": [230, 30, 30]}
+EDGE_COLORS = {"odometry": [150, 150, 150], "loop": [40, 200, 60], "featuremetric": [40, 120, 230],
+               "rejected": [230, 30, 30]}
 
 
-def _edge_color(kind: str) -> list[int]:
-    return EDGE_COLORS["rejected" if kind.endswith("-rejected") else "odometry" if kind.startswith("odometry")
-                       else "loop"]
+def _edge_group(kind: str) -> str:
+    """The recording's group of a graph edge kind ("loop-icp", "odometry-kiss-icp", "...-rejected")."""
+    return ("rejected" if kind.endswith("-rejected") else "odometry" if kind.startswith("odometry")
+            else "featuremetric" if kind.startswith("loop-featuremetric") else "loop")
 
 
 def record_registration(ws: Workspace, out: Path, points_every: int = 8) -> Path:
     """The registered scene: keyframe point clouds and camera frusta, every video's trajectory in its
-    colour, the pose graph's edges by type (odometry grey, accepted loops green, rejected loops red),
+    colour, the pose graph's edges by type (odometry grey, accepted ICP loops green, accepted
+    featuremetric edges blue, rejected loops red),
     and each video's frames over its ``time`` timeline."""
     from a2s_slam.graph import PoseGraph
     from a2s_slam.pointcloud import points_from_depth
@@ -69,9 +72,9 @@ def record_registration(ws: Workspace, out: Path, points_every: int = 8) -> Path
     graph = PoseGraph.from_g2o(g2o)
     rec = rr.RecordingStream("a2s", recording_id=f"registration-{ws.path.resolve()}")
     rec.log("scene", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-    for kind in ("odometry", "loop", "rejected"):
+    for kind in EDGE_COLORS:
         segments = [[graph.initial[e.i][:3, 3], graph.initial[e.j][:3, 3]] for e in graph.edges.values()
-                    if _edge_color(e.kind) == EDGE_COLORS[kind]]
+                    if _edge_group(e.kind) == kind]
         if segments:
             rec.log(f"scene/graph/{kind}", rr.LineStrips3D(segments, colors=[EDGE_COLORS[kind]]), static=True)
     with progress() as bar:

@@ -247,3 +247,10 @@ def test_featuremetric_switch_adds_one_edge_per_icp_loop(registered, tmp_path, m
     g2o = (ws.path / "registration" / "graph.g2o").read_text()
     assert g2o.count("kind=loop-featuremetric") == icp_edges
     assert report["videos"]["day2"]["state"] == "registered" and report["videos"]["office"]["state"] == "unregistered"
+    import subprocess
+
+    from a2s_slam.viz import record_registration, view_command
+    rrd = record_registration(ws, ws.path / "recordings" / "registration.rrd")  # the new edges apart, in blue
+    printed = subprocess.run([view_command(rrd, web=False)[0], "rrd", "print", str(rrd)], capture_output=True,
+                             text=True).stdout
+    assert "scene/graph/featuremetric" in printed and "scene/graph/loop" in printed
