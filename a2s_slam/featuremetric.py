@@ -164,7 +164,7 @@ def refine(fi: DenseFeatures, fj: DenseFeatures, depth_i: np.ndarray, K_i: np.nd
         uvj, zj = project(zero, T_hat)
         valid = ((zj > config.min_depth) & (uvj[:, 0] > config.border) & (uvj[:, 1] > config.border)
                  & (uvj[:, 0] < width - 1 - config.border) & (uvj[:, 1] < height - 1 - config.border))
-        r = residuals(zero, T_hat).reshape(len(X), -1)
+        r = _sample(fj, uvj) - target
         norm2 = (r * r).sum(1)
         c2 = config.cauchy_scale**2
         weight = valid.to(d) / (1 + norm2 / c2)

@@ -53,7 +53,8 @@ def estimate_floor(points_world: np.ndarray, T_world_cams: np.ndarray, config: F
         return _frame(up, None, 0.0, "floor estimation off: z-up from the cameras' mean up direction")
     o3d.utility.random.seed(0)  # RANSAC: the same plane every run
     cloud = o3d_cloud(points_world).voxel_down_sample(config.voxel)
-    total = len(cloud.points)
+    points = np.asarray(cloud.points).copy()  # all of them, for the refit (planes are peeled off below)
+    total = len(points)
     candidates = []  # (normal, height, fraction) of every near-horizontal plane large enough
     for _ in range(config.max_planes):
         if len(cloud.points) < 100:
@@ -75,7 +76,6 @@ def estimate_floor(points_world: np.ndarray, T_world_cams: np.ndarray, config: F
     # the floor into pieces at a few cm; a table top is far higher).
     lowest = min(h for _, h, _ in candidates)
     best = max((c for c in candidates if c[1] <= lowest + config.floor_band), key=lambda c: c[2])
-    points = np.asarray(o3d_cloud(points_world).voxel_down_sample(config.voxel).points)
     n, height, fraction = refine_plane(points, *best, config)
     return _frame(n, height, fraction, f"floor plane: {100 * fraction:.0f}% of the walkthrough's points")
 

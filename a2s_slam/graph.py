@@ -259,9 +259,10 @@ class PoseGraph:
             plain, _, _ = self._build(robust_kernels=False)
             ls = gtsam.LevenbergMarquardtOptimizer(plain, values, self._lm_params()).optimize()
             other = gtsam.LevenbergMarquardtOptimizer(graph, ls, self._lm_params()).optimize()
+            cost, cost_other = graph.error(estimate), graph.error(other)
             log.debug("pose graph: robust cost %.6g from the initial values, %.6g from least squares",
-                      graph.error(estimate), graph.error(other))
-            if graph.error(other) < graph.error(estimate):
+                      cost, cost_other)
+            if cost_other < cost:
                 estimate = other
         log.debug("pose graph: robust LM %d iterations, %.1f s", iterations, time.perf_counter() - t0)
         # 2. The inlier threshold: chi2_6(p), times the residual scale at the robust solution.

@@ -198,6 +198,12 @@ def verification_hash(config: LoopConfig) -> str:
     return hashlib.sha256(json.dumps(config.model_dump(exclude=choosing), sort_keys=True).encode()).hexdigest()[:16]
 
 
+def _pair_tag(by_key, a: int, b: int) -> str:
+    """A pair's name in the caches: each keyframe as its video's checksum and frame index."""
+    (ta, ka), (tb, kb) = by_key[a], by_key[b]
+    return f"{ta.checksum[:12]}:{ka.index}|{tb.checksum[:12]}:{kb.index}"
+
+
 def verify_pairs(ws: Workspace, pairs, by_key, config: RegisterConfig) -> list[Verification]:
     """Verify each candidate pair, reusing earlier sessions' verdicts for the same frames and config."""
     rel = f"registration/cache/verified-{verification_hash(config.loops)}-{config_hash(config.features)}.json"
@@ -209,8 +215,8 @@ def verify_pairs(ws: Workspace, pairs, by_key, config: RegisterConfig) -> list[V
             if time.monotonic() - saved > 60:  # an interrupted session keeps the verdicts it reached
                 ws.write_file(rel, json.dumps(cache).encode())
                 saved = time.monotonic()
-            (ta, ka), (tb, kb) = by_key[a], by_key[b]
-            tag = f"{ta.checksum[:12]}:{ka.index}|{tb.checksum[:12]}:{kb.index}"
+            ka, kb = by_key[a][1], by_key[b][1]
+            tag = _pair_tag(by_key, a, b)
             if tag in cache:
                 c = cache[tag]
                 v = Verification(a, b, c["ok"], c["reason"], None if c["T"] is None else np.array(c["T"]),
@@ -244,8 +250,8 @@ def featuremetric_edges(ws: Workspace, checks: list[Verification], by_key,
         for n, c in enumerate(checks):
             if not c.ok:
                 continue
-            (ta, ka), (tb, kb) = by_key[c.a], by_key[c.b]
-            tag = f"{ta.checksum[:12]}:{ka.index}|{tb.checksum[:12]}:{kb.index}"
+            ka, kb = by_key[c.a][1], by_key[c.b][1]
+            tag = _pair_tag(by_key, c.a, c.b)
             if tag not in cache:
                 r = refine(ka.dense, kb.dense, ka.depth, ka.K_rgb, kb.K_rgb, c.T_ab, fm, ka.K_depth)
                 cache[tag] = {"ok": r.converged and r.inliers >= 10, "T": r.T_ij.tolist(),
