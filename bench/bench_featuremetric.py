@@ -23,10 +23,10 @@ from pathlib import Path
 
 import gtsam
 import numpy as np
-from PIL import Image
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+from a2s_slam.capture import open_capture  # noqa: E402
 from a2s_slam.featuremetric import FeaturemetricConfig, dense_features, refine  # noqa: E402
 from a2s_slam.geometry import rotation_angle  # noqa: E402
 from a2s_slam.pointcloud import icp_pyramid, points_from_depth, refine_point_to_plane  # noqa: E402
@@ -39,11 +39,10 @@ SIZES = [(0.02, 1.0), (0.05, 3.0)]  # (m, deg) of the perturbation
 VOXELS = [0.04, 0.02, 0.01]
 
 
-def load(k: int):
-    rgb = np.array(Image.open(DATA / f"frame-{k:06d}.color.jpg").convert("RGB"))
-    depth = np.array(Image.open(DATA / f"frame-{k:06d}.depth.png")).astype(np.float64)
-    depth[depth == 65535] = 0
-    return rgb, depth / 1000.0, np.loadtxt(DATA / f"frame-{k:06d}.pose.txt")
+def load(source, k: int):
+    """RGB, depth (m) and reference pose of frame number ``k``, through the 7-Scenes capture adapter."""
+    i = source.ids.index(k)
+    return source.read_rgb(i).decode(), source.read_depth(i), source.meta(i).reference_pose
 
 
 def error(T_true: np.ndarray, T: np.ndarray) -> tuple[float, float]:
@@ -52,14 +51,15 @@ def error(T_true: np.ndarray, T: np.ndarray) -> tuple[float, float]:
 
 
 def main() -> None:
-    K = np.loadtxt(DATA / "camera-intrinsics.txt")
+    source = open_capture(DATA)
+    K = source.meta(0).K_rgb
     config = FeaturemetricConfig()
     rng = np.random.default_rng(0)
     cache: dict[int, tuple] = {}
 
     def frame(k):
         if k not in cache:
-            rgb, depth, T = load(k)
+            rgb, depth, T = load(source, k)
             points = points_from_depth(depth, K, 2, 0.1, 5.0)
             cache[k] = (depth, T, dense_features(rgb, config), icp_pyramid(points, VOXELS))
         return cache[k]
@@ -68,7 +68,7 @@ def main() -> None:
     for gap in GAPS:
         for i in STARTS:
             j = i + gap
-            if not (DATA / f"frame-{j:06d}.pose.txt").exists():
+            if j not in source.ids:
                 continue
             (depth_i, T_wi, fi, pyr_i), (_, T_wj, fj, pyr_j) = frame(i), frame(j)
             T_true = np.linalg.inv(T_wi) @ T_wj

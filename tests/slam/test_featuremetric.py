@@ -3,19 +3,17 @@
 import gtsam
 import numpy as np
 import torch
-from PIL import Image
 from support import SEVENSCENES, need
 
+from a2s_slam.capture import open_capture
 from a2s_slam.featuremetric import FeaturemetricConfig, dense_features, refine, se3_exp
 from a2s_slam.geometry import rotation_angle
 
 
-def _frame(k: int):
-    root = need(SEVENSCENES)
-    rgb = np.array(Image.open(root / f"frame-{k:06d}.color.jpg").convert("RGB"))
-    depth = np.array(Image.open(root / f"frame-{k:06d}.depth.png")).astype(np.float64)
-    depth[depth == 65535] = 0  # 7-Scenes marks missing depth so
-    return rgb, depth / 1000.0, np.loadtxt(root / f"frame-{k:06d}.pose.txt")
+def _frame(source, k: int):
+    """RGB, depth (m) and reference pose of 7-Scenes frame number ``k``, through the capture adapter."""
+    i = source.ids.index(k)
+    return source.read_rgb(i).decode(), source.read_depth(i), source.meta(i).reference_pose
 
 
 def test_se3_exp_is_gtsams_expmap():
@@ -25,8 +23,9 @@ def test_se3_exp_is_gtsams_expmap():
 
 
 def test_refinement_recovers_a_perturbation_on_a_real_pair():
-    (rgb_i, depth_i, T_wi), (rgb_j, _, T_wj) = _frame(0), _frame(20)  # 0.67 s apart
-    K = np.loadtxt(need(SEVENSCENES) / "camera-intrinsics.txt")
+    source = open_capture(need(SEVENSCENES))
+    (rgb_i, depth_i, T_wi), (rgb_j, _, T_wj) = _frame(source, 0), _frame(source, 20)  # 0.67 s apart
+    K = source.meta(0).K_rgb
     T_true = np.linalg.inv(T_wi) @ T_wj
     config = FeaturemetricConfig()
     fi, fj = dense_features(rgb_i, config), dense_features(rgb_j, config)
