@@ -40,7 +40,7 @@ class LoopConfig(StrictModel):
     icp_refine_voxels: list[float] = [0.02, 0.01]  # m: a verified pose refined coarse to fine (max distance 2x)
     min_icp_fitness: float = 0.5  # fraction of b's points with a match in a after ICP
     max_icp_rmse: float = 0.03  # m
-    max_icp_correction: float = 0.25  # m: ICP moving far from PnP means one of them is wrong
+    max_icp_correction: float = 0.25  # m: ICP moving far from its start (PnP, or a localizer seed) means one is wrong
     point_sigma: float = 0.02
     effective_points: float = 100.0
     # a video is placed where the largest set of its verified loops with placed videos agree it is
@@ -131,7 +131,19 @@ def lift(keypoints_rgb: np.ndarray, depth: np.ndarray, K_rgb: np.ndarray, K_dept
     return np.column_stack([rays * z[:, None], z]), valid
 
 
-def verify(a: Keyframe, b: Keyframe, config: LoopConfig) -> Verification:
+def verify(a: Keyframe, b: Keyframe, config: LoopConfig, T_seed: np.ndarray | None = None) -> Verification:
+    """XFeat matches -> PnP RANSAC -> ICP gates -> coarse-to-fine ICP. With ``T_seed`` (b's pose in a
+    from the localizer's placements), a pair whose features fail to give a pose is tried once more by
+    ICP from the seed, through the same gates (the correction now measured from the seed)."""
+    v = _verify_features(a, b, config)
+    if v.ok or T_seed is None or v.T_ab is not None or "ICP" in v.reason:
+        return v
+    v.stats["start"] = "localizer"
+    v.stats["features_failed"] = v.reason
+    return _refine_icp(a, b, T_seed, v.stats, config)
+
+
+def _verify_features(a: Keyframe, b: Keyframe, config: LoopConfig) -> Verification:
     ia, ib = match(a.features, b.features, config.min_cossim)
     stats = {"matches": int(len(ia))}
     if len(ia) < config.min_matches:
@@ -167,7 +179,7 @@ def _refine_icp(a: Keyframe, b: Keyframe, T_init: np.ndarray, stats: dict, confi
                          f"{config.min_icp_fitness})"),
                         (result.inlier_rmse > config.max_icp_rmse, f"ICP rmse too high ({result.inlier_rmse:.3f} m > "
                          f"{config.max_icp_rmse})"),
-                        (correction > config.max_icp_correction, f"ICP moved far from PnP ({correction:.2f} m > "
+                        (correction > config.max_icp_correction, f"ICP moved far from {stats.get('start', 'PnP')} ({correction:.2f} m > "
                          f"{config.max_icp_correction})")):
         if bad:
             return Verification(a.key, b.key, False, reason, stats=stats)

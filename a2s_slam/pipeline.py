@@ -28,10 +28,12 @@ from a2s_slam.geometry import rotation_angle
 from a2s_slam.floor import FloorConfig, estimate_floor
 from a2s_slam.graph import Edge, GraphConfig, PoseGraph, attach_to_keyframes, follow_keyframes
 from a2s_slam.log import log, progress
+from a2s_slam.localizer import LocalizerConfig
 from a2s_slam.loops import Keyframe, LoopConfig, Verification, candidates, verify
 from a2s_slam.odometry import Odometry, OdometryConfig, OdometryEdge, frame_points, run_odometry
 from a2s_slam.pointcloud import transform
 from a2s_slam.registration_store import VideoRegistration, save_registration
+from a2s_slam.seeding import Seeds, cached_localizer, seed_videos
 
 KEY_STRIDE = 1_000_000  # graph key = video number * KEY_STRIDE + frame index
 
@@ -42,6 +44,7 @@ class RegisterConfig(StrictModel):
     features: FeatureConfig = FeatureConfig()
     loops: LoopConfig = LoopConfig()
     featuremetric: FeaturemetricConfig = FeaturemetricConfig()
+    localizer: LocalizerConfig = LocalizerConfig()
     graph: GraphConfig = GraphConfig()
     floor: FloorConfig = FloorConfig()
 
@@ -103,20 +106,26 @@ def _register(ws: Workspace, names: list[str], walkthrough: str, config: Registe
             keyframes = cached_keyframes(ws, video, checksum, odometry, number, config)  # keyframe features
         tracks.append(Track(name, number, checksum, video, odometry, keyframes))
     by_key = {kf.key: (t, kf) for t in tracks for kf in t.keyframes}
+    seeds = Seeds()
+    if config.localizer.enabled:
+        with _timed(timings, "localizer"):
+            seeds = seed_videos(cached_localizer(ws, tracks[0], config), tracks, config.localizer)  # f_θ seeds
     with _timed(timings, "loops"):
-        T_world = place_walkthrough(tracks[0])
+        T_world = seeds.placed_keyframes(tracks) | place_walkthrough(tracks[0])
         pairs = candidates([kf for t in tracks for kf in t.keyframes], T_world, config.loops)  # retrieval+proximity
-        checks = verify_pairs(ws, pairs, by_key, config)  # geometric verification, ICP depth edges
+        checks = verify_pairs(ws, pairs, by_key, config, T_world, set(seeds.placed_keyframes(tracks)))  # ICP edges
         dense = featuremetric_edges(ws, checks, by_key, config)  # dense feature alignment of verified pairs
     with _timed(timings, "graph"):
         placement = initial_placement(tracks, checks, config.loops)  # where each video's loops agree it is
         graph, edge_ids, dense_ids = build_graph(tracks, checks, placement, dense, config.graph)
+        prior_ids = add_localizer_priors(graph, tracks, seeds, placement)
         result = graph.optimize()  # LM with robust loops, then GNC (TLS); odometry known inliers
-    states = video_states(tracks, checks, placement, result, edge_ids)  # honest failure
+    states = video_states(tracks, checks, placement, result, edge_ids, seeds)  # honest failure
     with _timed(timings, "floor"):
         floor = align_floor(tracks[0], result.poses, config.floor)  # gravity up, floor at z = 0
     registrations = frame_poses(tracks, result.poses, states, floor.T_scene_world)  # non-keyframes follow
     report = make_report(tracks, pairs, checks, placement, result, edge_ids, dense_ids, states, floor, timings)
+    report["localizer"] = localizer_report(tracks, seeds, result, prior_ids, config.localizer)
     save_registration(ws, registrations, graph_in_scene_frame(graph, result, floor.T_scene_world),
                       {k: (by_key[k][0].name, by_key[k][1].index) for k in graph.initial}, report)
     return report
@@ -204,8 +213,11 @@ def _pair_tag(by_key, a: int, b: int) -> str:
     return f"{ta.checksum[:12]}:{ka.index}|{tb.checksum[:12]}:{kb.index}"
 
 
-def verify_pairs(ws: Workspace, pairs, by_key, config: RegisterConfig) -> list[Verification]:
-    """Verify each candidate pair, reusing earlier sessions' verdicts for the same frames and config."""
+def verify_pairs(ws: Workspace, pairs, by_key, config: RegisterConfig, T_world: dict | None = None,
+                 seeded: set[int] = frozenset()) -> list[Verification]:
+    """Verify each candidate pair, reusing earlier sessions' verdicts for the same frames and config. A
+    pair with a keyframe the localizer placed (``seeded``) gets the relative pose of ``T_world`` as the
+    ICP start for when its features fail (its verdict is cached under that start)."""
     rel = f"registration/cache/verified-{verification_hash(config.loops)}-{config_hash(config.features)}.json"
     cache = json.loads((ws.path / rel).read_text()) if (ws.path / rel).is_file() else {}
     out, saved = [], time.monotonic()
@@ -216,13 +228,16 @@ def verify_pairs(ws: Workspace, pairs, by_key, config: RegisterConfig) -> list[V
                 ws.write_file(rel, json.dumps(cache).encode())
                 saved = time.monotonic()
             ka, kb = by_key[a][1], by_key[b][1]
-            tag = _pair_tag(by_key, a, b)
+            tag, T_seed = _pair_tag(by_key, a, b), None
+            if (a in seeded or b in seeded) and a in T_world and b in T_world:
+                T_seed = np.linalg.inv(T_world[a]) @ T_world[b]
+                tag += "|seed:" + hashlib.sha256(np.round(T_seed, 3).tobytes()).hexdigest()[:12]
             if tag in cache:
                 c = cache[tag]
                 v = Verification(a, b, c["ok"], c["reason"], None if c["T"] is None else np.array(c["T"]),
                                  None if c["info"] is None else np.array(c["info"]), c["stats"])
             else:
-                v = verify(ka, kb, config.loops)
+                v = verify(ka, kb, config.loops, T_seed)
                 cache[tag] = {"ok": v.ok, "reason": v.reason, "stats": v.stats,
                               "T": None if v.T_ab is None else v.T_ab.tolist(),
                               "info": None if v.information is None else v.information.tolist()}
@@ -348,7 +363,38 @@ def build_graph(tracks: list[Track], checks: list[Verification], placement: Plac
     return graph, edge_ids, dense_ids
 
 
-def video_states(tracks, checks, placement: Placement, result, edge_ids) -> dict[str, dict]:
+def add_localizer_priors(graph: PoseGraph, tracks: list[Track], seeds: Seeds, placement: Placement) -> dict[int, int]:
+    """A robust PriorFactorPose3 (kind 'localizer') on every seeded keyframe of the videos in the graph,
+    but the walkthrough's (which the localizer learnt from). Returns prior id -> keyframe key."""
+    return {graph.add_prior(kf.key, seeds.prediction[kf.key][0], seeds.prediction[kf.key][1], robust=True,
+                            kind="localizer"): kf.key
+            for t in tracks[1:] for kf in t.keyframes if kf.key in seeds.prediction and kf.key in placement.T_world}
+
+
+def localizer_report(tracks, seeds: Seeds, result, prior_ids: dict[int, int], config: LocalizerConfig) -> dict:
+    """Per video: keyframes seeded, the seeded placement's support, and how far the seeds (and the seeded
+    placement) lie from the solution; priors accepted by the graph."""
+    if not config.enabled:
+        return {"enabled": False}
+    accepted = {k for i, k in prior_ids.items() if result.inlier.get(i, False)}
+    videos = {}
+    for t in tracks[1:]:
+        keys = [kf.key for kf in t.keyframes if kf.key in seeds.prediction]
+        row = {"keyframes": len(t.keyframes), "seeded": len(keys), "placed": t.name in seeds.placement,
+               "support": seeds.support.get(t.name, (0, 0))[0], "priors_accepted": sum(k in accepted for k in keys),
+               "median_sigma_m": float(np.median([seeds.prediction[k][3] for k in keys])) if keys else None,
+               "median_sigma_deg": float(np.degrees(np.median([seeds.prediction[k][2] for k in keys]))) if keys else None}
+        solved = [k for k in keys if k in result.poses]
+        if solved:  # the localizer against the solution it seeded
+            E = [np.linalg.inv(result.poses[k]) @ seeds.prediction[k][0] for k in solved]
+            row["median_seed_error_m"] = float(np.median([np.linalg.norm(e[:3, 3]) for e in E]))
+            row["median_seed_error_deg"] = float(np.degrees(np.median([rotation_angle(e[:3, :3]) for e in E])))
+        videos[t.name] = row
+    return {"enabled": True, "model": config.model, "priors": len(prior_ids), "priors_accepted": len(accepted),
+            "videos": videos}
+
+
+def video_states(tracks, checks, placement: Placement, result, edge_ids, seeds: Seeds | None = None) -> dict[str, dict]:
     """registered / unregistered with the reason, from what connects each video to the walkthrough."""
     anchor = tracks[0].keyframes[0].key
     main = next(c for c in result.components if anchor in c)
@@ -375,6 +421,10 @@ def video_states(tracks, checks, placement: Placement, result, edge_ids) -> dict
             else:
                 state["reason"] = f"its {ok} verified loops were rejected as outliers by the pose graph"
             state["confidence"] = 0.0
+            if seeds is not None and t.name in seeds.placement:
+                agree, seeded = seeds.support[t.name]
+                state["reason"] += (f"; the localizer placed it ({agree} of {seeded} seeded keyframes agree), "
+                                    "which alone does not register a video")
         states[t.name] = state
     return states
 

@@ -32,10 +32,10 @@ DATA = ROOT.parent / "shared" / "data" / "7scenes-redkitchen"
 WORK = ROOT / "bench" / "work" / "register-7scenes"  # a fresh workspace every run: nothing cached
 
 
-def cut_videos() -> list[Path]:
+def cut_videos(work: Path = WORK) -> list[Path]:
     videos = []
     for v in range(4):
-        d = WORK / "captures" / f"kitchen{v}"
+        d = work / "captures" / f"kitchen{v}"
         d.mkdir(parents=True)
         os.symlink(DATA / "camera-intrinsics.txt", d / "camera-intrinsics.txt")
         for n in range(250 * v, 250 * v + 250, 2):

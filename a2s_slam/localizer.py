@@ -1,0 +1,322 @@
+"""Neural localizer f_θ: one image -> camera pose in the walkthrough's frame, with an uncertainty.
+
+Trained per scene on the walkthrough (REFERENCE.md "Stage 1"), on the views of localizer_views.py
+(its frames plus renders of its fused scan, augmented), over frozen XFeat dense features (64-d, 1/8
+resolution). Two heads, chosen by ``model``:
+
+- ``coordinates`` (default): a per-cell MLP regresses each feature cell's scene coordinates (the world
+  point it sees; trained on the views' depth), and RANSAC PnP (poselib) turns them into the pose, as
+  scene-coordinate regression does (DSAC*, ACE: Brachmann et al., CVPR 2023, whose frozen-encoder plus
+  small-head design this follows). Uncertainty: the Gauss-Newton covariance of the PnP inliers'
+  reprojections, scaled by a factor calibrated on held-out renders (median error / predicted σ).
+- ``absolute``: the reference's design, a conv stack regressing rotation (6-D, Gram-Schmidt),
+  translation and log σ per block (geodesic + L2 losses, σ regressed to the error).
+
+Either σ is then scaled by a factor calibrated on held-out renders (median true error / predicted σ).
+
+    loc = train_localizer(frames, up, config)  # frames: [(rgb, T_world_cam, depth, K_rgb, K_depth), ...]
+    pred = loc.predict(rgbs, Ks)               # pred.T_world_cam, pred.sigma_rot, pred.information, ...
+"""
+
+from __future__ import annotations
+
+import io
+import time
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+import poselib
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from a2s_slam.config import StrictModel
+from a2s_slam.features import _xfeat
+from a2s_slam.localizer_views import cell_centres, resize, scale_intrinsics, training_views
+from a2s_slam.log import log, progress
+
+
+class LocalizerConfig(StrictModel):
+    enabled: bool = False  # a2s-register: train on the walkthrough, seed every other video with it
+    model: str = "absolute"  # "absolute" (pose regression, the reference's) or "coordinates" (scene coordinates + PnP)
+    width: int = 256  # image width the localizer sees (height keeps the aspect, a multiple of 32)
+    max_frames: int = 500  # walkthrough frames used as training views (evenly spaced)
+    renders: int = 1000  # rendered training views of the fused scan
+    calibration_renders: int = 50  # further renders, held out, that calibrate the uncertainty
+    near_keyframes: float = 0.7  # share of render positions near a walkthrough camera (the rest: their box)
+    position_sigma: float = 0.25  # m, N(0, σ) around a walkthrough camera
+    elevation_deg: float = 45.0
+    azimuth_deg: float = 180.0
+    roll_deg: float = 30.0
+    min_coverage: float = 0.7  # a render needs this share of its pixels to hit the scan
+    min_median_depth: float = 0.4  # m; closer renders are inside or against the scan
+    tsdf_voxel: float = 0.02  # m
+    max_tsdf_resolution: int = 320  # voxels a side at most (320^3 voxels take about 0.6 GB)
+    tsdf_frames: int = 150  # walkthrough frames fused into the scan (evenly spaced)
+    max_depth: float = 5.0  # m, fused depth
+    copies: int = 2  # augmented copies of every view
+    cell_dropout: float = 0.2  # absolute model, training: each feature cell zeroed with this probability
+    epochs: int = 20
+    batch_size: int = 32
+    lr: float = 1e-3  # AdamW, one-cycle
+    weight_decay: float = 1e-4
+    pnp_reprojection_px: float = 6.0  # at the localizer's size (a feature cell is 8 px)
+    min_pnp_inliers: int = 30  # fewer: no pose (the frame gets no prior)
+    seed: int = 0
+    torch_threads: int = 2
+    prior_sigma_floor_m: float = 0.05  # a prior's std dev is at least this ...
+    prior_sigma_floor_deg: float = 2.0  # ... and this, however certain the localizer is
+
+
+@dataclass
+class Prediction:
+    T_world_cam: np.ndarray  # (N, 4, 4); NaN where no pose was found
+    sigma_rot: np.ndarray  # (N,) rad: expected rotation error (norm)
+    sigma_trans: np.ndarray  # (N,) m: expected translation error (norm)
+    information: np.ndarray  # (N, 6, 6) GTSAM order (rotation, translation), right perturbation; 0 if none
+    inliers: np.ndarray  # (N,) PnP inliers (-1 for the absolute model)
+
+
+# ---- frozen features and the two heads ------------------------------------------------------------
+def frozen_features(rgbs: np.ndarray, threads: int) -> torch.Tensor:
+    """XFeat's L2-normalised dense descriptors (N, 64, h/8, w/8), float16, of (N, h, w, 3) uint8 images."""
+    torch.set_num_threads(threads)
+    net = _xfeat(1024, 0.05).net
+    out = []
+    with torch.no_grad():
+        for i in range(0, len(rgbs), 32):
+            x = torch.from_numpy(np.ascontiguousarray(rgbs[i:i + 32])).permute(0, 3, 1, 2).float() / 255
+            out.append(F.normalize(net(x)[0], dim=1).half())
+    return torch.cat(out)
+
+
+class CoordinateHead(nn.Module):
+    """Dense features -> scene coordinates per cell (normalised: world = centre + scale * output).
+    Three 3x3 convolutions (dilated 1, 2, 4: a receptive field of 15 cells = 120 px) give each cell
+    its context; 1x1 layers regress the coordinates."""
+
+    def __init__(self, width: int = 128):
+        super().__init__()
+        layers, c = [], 64
+        for d in (1, 2, 4):
+            layers += [nn.Conv2d(c, width, 3, 1, d, dilation=d), nn.ReLU(inplace=True)]
+            c = width
+        layers += [nn.Conv2d(width, 2 * width, 1), nn.ReLU(inplace=True), nn.Conv2d(2 * width, 2 * width, 1),
+                   nn.ReLU(inplace=True), nn.Conv2d(2 * width, 3, 1)]
+        self.net = nn.Sequential(*layers)
+
+    def forward(self, f: torch.Tensor) -> torch.Tensor:
+        return self.net(f).permute(0, 2, 3, 1)  # (N, h, w, 3)
+
+
+def _block(c_in: int, c_out: int, stride: int) -> nn.Module:
+    return nn.Sequential(nn.Conv2d(c_in, c_out, 3, stride, 1, bias=False), nn.BatchNorm2d(c_out), nn.ReLU(inplace=True))
+
+
+class PoseHead(nn.Module):
+    """Dense features -> rotation, translation (normalised), log σ_rot, log σ_trans (normalised)."""
+
+    def __init__(self):
+        super().__init__()
+        self.convs = nn.Sequential(_block(64, 96, 2), _block(96, 128, 1), _block(128, 128, 2), _block(128, 128, 1),
+                                   nn.AdaptiveAvgPool2d((3, 4)), nn.Flatten())
+        self.fc = nn.Sequential(nn.Linear(128 * 12, 256), nn.ReLU(inplace=True), nn.Dropout(0.2), nn.Linear(256, 11))
+
+    def forward(self, f: torch.Tensor):
+        y = self.fc(self.convs(f))
+        return rotation_from_6d(y[:, :6]), y[:, 6:9], y[:, 9], y[:, 10]
+
+
+def rotation_from_6d(x: torch.Tensor) -> torch.Tensor:
+    """Rotation matrices (N, 3, 3) from two 3-vectors by Gram-Schmidt (Zhou et al., CVPR 2019)."""
+    a = F.normalize(x[:, :3], dim=1)
+    b = F.normalize(x[:, 3:] - (a * x[:, 3:]).sum(1, keepdim=True) * a, dim=1)
+    return torch.stack([a, b, torch.cross(a, b, dim=1)], 2)
+
+
+def geodesic(R: torch.Tensor, R_true: torch.Tensor) -> torch.Tensor:
+    c = ((R.transpose(1, 2) @ R_true).diagonal(dim1=1, dim2=2).sum(1) - 1) / 2
+    return torch.acos(c.clamp(-1 + 1e-6, 1 - 1e-6))
+
+
+# ---- pose from scene coordinates ------------------------------------------------------------------
+def _project(T_world_cam: np.ndarray, K: np.ndarray, X: np.ndarray) -> np.ndarray:
+    Xc = (X - T_world_cam[:3, 3]) @ T_world_cam[:3, :3]
+    return Xc[:, :2] / Xc[:, 2:3] * [K[0, 0], K[1, 1]] + K[:2, 2]
+
+
+def pnp_covariance(T_world_cam: np.ndarray, K: np.ndarray, x: np.ndarray, X: np.ndarray) -> np.ndarray:
+    """6x6 Gauss-Newton covariance (GTSAM order, right perturbation of T_world_cam) of a PnP pose from
+    its inliers, the pixel noise estimated from their residuals; numerical Jacobian."""
+    p0 = _project(T_world_cam, K, X)
+    J = np.zeros((2 * len(x), 6))
+    for k in range(6):
+        xi = np.zeros(6)
+        xi[k] = 1e-6
+        J[:, k] = ((_project(T_world_cam @ gtsam.Pose3.Expmap(xi).matrix(), K, X) - p0) / 1e-6).ravel()
+    sigma2 = float(((p0 - x) ** 2).sum() / max(2 * len(x) - 6, 1))
+    return sigma2 * np.linalg.pinv(J.T @ J)
+
+
+def pose_from_coordinates(coords: np.ndarray, K: np.ndarray, size, config: LocalizerConfig):
+    """(T_world_cam or None, covariance, inliers) from one image's (h, w, 3) predicted coordinates."""
+    x = cell_centres(size).reshape(-1, 2)
+    X = coords.reshape(-1, 3).astype(np.float64)
+    camera = {"model": "PINHOLE", "width": size[0], "height": size[1], "params": [K[0, 0], K[1, 1], K[0, 2], K[1, 2]]}
+    pose, info = poselib.estimate_absolute_pose(x, X, camera, {"max_reproj_error": config.pnp_reprojection_px,
+                                                               "seed": config.seed})
+    n = int(info["num_inliers"])
+    if n < config.min_pnp_inliers:
+        return None, None, n
+    T_cam_world = np.eye(4)
+    T_cam_world[:3, :3], T_cam_world[:3, 3] = pose.R, pose.t
+    T = np.linalg.inv(T_cam_world)
+    keep = np.asarray(info["inliers"], bool)
+    return T, pnp_covariance(T, K, x[keep], X[keep]), n
+
+
+# ---- the trained localizer ------------------------------------------------------------------------
+@dataclass
+class Localizer:
+    config: LocalizerConfig
+    head: nn.Module
+    centre: np.ndarray  # normalisation: world = centre + scale * output
+    scale: float
+    size: tuple[int, int]  # (w, h) of its input images
+    inflation: float  # true error / predicted σ, calibrated on held-out renders (σ is multiplied by it)
+    stats: dict
+
+    def predict(self, rgbs: list[np.ndarray], Ks: list[np.ndarray]) -> Prediction:
+        """Poses of images ``rgbs`` (any size) with intrinsics ``Ks`` (3x3 each, at their own size)."""
+        feats = frozen_features(np.stack([resize(im, self.size) for im in rgbs]), self.config.torch_threads)
+        Ks = [scale_intrinsics(K, (im.shape[1], im.shape[0]), self.size) for im, K in zip(rgbs, Ks)]
+        n = len(rgbs)
+        T, info = np.full((n, 4, 4), np.nan), np.zeros((n, 6, 6))
+        sr, st, inl = np.full(n, np.inf), np.full(n, np.inf), np.full(n, -1)
+        self.head.eval()
+        with torch.no_grad():
+            out = [self.head(feats[i:i + 64].float()) for i in range(0, n, 64)]
+        floor = np.array([np.radians(self.config.prior_sigma_floor_deg)] * 3 + [self.config.prior_sigma_floor_m] * 3)
+        if self.config.model == "absolute":
+            R, t, lr, lt = (torch.cat(o) for o in zip(*out))
+            T = np.tile(np.eye(4), (n, 1, 1))
+            T[:, :3, :3] = R.double().numpy()
+            T[:, :3, 3] = self.centre + self.scale * t.double().numpy()
+            sr = np.exp(lr.double().numpy()) * self.inflation
+            st = np.exp(lt.double().numpy()) * self.scale * self.inflation
+            for i in range(n):
+                sd = np.maximum(np.repeat([sr[i], st[i]], 3) / np.sqrt(3), floor)
+                info[i] = np.diag(1 / sd**2)
+            return Prediction(T, sr, st, info, inl)
+        coords = (self.centre + self.scale * torch.cat(out).double().numpy())
+        for i in range(n):
+            Ti, cov, inl[i] = pose_from_coordinates(coords[i], Ks[i], self.size, self.config)
+            if Ti is None:
+                continue
+            cov = cov * self.inflation**2
+            T[i], sr[i], st[i] = Ti, np.sqrt(np.trace(cov[:3, :3])), np.sqrt(np.trace(cov[3:, 3:]))
+            # floor the std devs (the GN covariance is optimistic about correlated errors) in its eigenbasis
+            w, V = np.linalg.eigh(cov + np.diag(floor**2))
+            info[i] = V @ np.diag(1 / w) @ V.T
+        return Prediction(T, sr, st, info, inl)
+
+    def to_bytes(self) -> bytes:
+        buf = io.BytesIO()
+        torch.save({"config": self.config.model_dump(), "head": self.head.state_dict(), "centre": self.centre,
+                    "scale": self.scale, "size": self.size, "inflation": self.inflation, "stats": self.stats}, buf)
+        return buf.getvalue()
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> "Localizer":
+        d = torch.load(io.BytesIO(data), weights_only=False)
+        config = LocalizerConfig(**d["config"])
+        head = CoordinateHead() if config.model == "coordinates" else PoseHead()
+        head.load_state_dict(d["head"])
+        return cls(config, head.eval(), d["centre"], d["scale"], tuple(d["size"]), d["inflation"], d["stats"])
+
+
+def train_localizer(frames: list, up: np.ndarray, config: LocalizerConfig) -> Localizer:
+    """Train f_θ on the walkthrough ``frames`` = [(rgb, T_world_cam, depth, K_rgb, K_depth), ...]
+    (at most ``max_frames``, evenly spaced, are used); ``up``: the world's up direction."""
+    if config.model not in ("coordinates", "absolute"):
+        raise ValueError(f"localizer.model must be 'coordinates' or 'absolute', not {config.model!r}")
+    torch.manual_seed(config.seed)
+    torch.set_num_threads(config.torch_threads)
+    t0 = time.perf_counter()
+    frames = frames[::max(1, int(np.ceil(len(frames) / config.max_frames)))]
+    up = np.asarray(up, float) / np.linalg.norm(up)
+    images, poses, coords, stats = training_views(frames, up, config.model_copy(
+        update={"renders": config.renders + config.calibration_renders}))
+    n_views = len(images) // config.copies  # views repeat once per augmented copy
+    held = np.arange(n_views - min(config.calibration_renders, stats["renders"] // 2), n_views)  # last renders
+    train = np.setdiff1d(np.arange(len(images)), (held[None] + n_views * np.arange(config.copies)[:, None]).ravel())
+    feats = frozen_features(images, config.torch_threads)
+    size = (images.shape[2], images.shape[1])
+    stats["seconds_features"] = time.perf_counter() - t0 - stats["seconds_views"]
+    centres = poses[:, :3, 3]
+    centre = centres.mean(0)
+    scale = float(np.sqrt(((centres - centre) ** 2).sum(1).mean()) + 1e-6)
+    head = CoordinateHead() if config.model == "coordinates" else PoseHead()
+    step = _coordinate_step(coords, centre, scale) if config.model == "coordinates" else \
+        _pose_step(poses, centre, scale, config)
+    opt = torch.optim.AdamW(head.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    batches = (len(train) + config.batch_size - 1) // config.batch_size
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=config.lr, total_steps=config.epochs * batches)
+    gen = torch.Generator().manual_seed(config.seed)
+    t1 = time.perf_counter()
+    with progress() as bar:
+        task = bar.add_task("training the localizer", total=config.epochs)
+        for _ in range(config.epochs):
+            head.train()
+            for idx in torch.from_numpy(train)[torch.randperm(len(train), generator=gen)].split(config.batch_size):
+                loss = step(head, feats[idx].float(), idx, gen)
+                opt.zero_grad()
+                loss.backward()
+                opt.step()
+                sched.step()
+            bar.advance(task)
+    stats |= {"seconds_training": time.perf_counter() - t1, "final_loss": float(loss.detach())}
+    loc = Localizer(config, head.eval(), centre, scale, size, 1.0, stats)
+    if len(held):
+        loc.inflation = _calibrate(loc, images[held], poses[held], scale_intrinsics(
+            frames[0][3], (frames[0][0].shape[1], frames[0][0].shape[0]), size))
+    stats |= {"seconds_total": time.perf_counter() - t0, "inflation": loc.inflation}
+    log.info("localizer (%s): %d frames + %d renders, trained in %.0f s", config.model, stats["frames"],
+             stats["renders"] - config.calibration_renders, stats["seconds_total"])
+    return loc
+
+
+def _coordinate_step(coords: np.ndarray, centre: np.ndarray, scale: float):
+    target = torch.from_numpy((coords - centre) / scale).float()
+
+    def step(head, f, idx, gen):
+        pred, y = head(f), target[idx]
+        ok = torch.isfinite(y).all(-1)
+        return (pred[ok] - y[ok]).norm(dim=-1).mean() * scale  # mean distance in metres (DSAC*'s init loss)
+    return step
+
+
+def _pose_step(poses: np.ndarray, centre: np.ndarray, scale: float, config: LocalizerConfig):
+    R_true = torch.from_numpy(poses[:, :3, :3]).float()
+    t_true = torch.from_numpy((poses[:, :3, 3] - centre) / scale).float()
+
+    def step(head, f, idx, gen):
+        f = f * (torch.rand(f.shape[0], 1, *f.shape[2:], generator=gen) > config.cell_dropout)
+        R, t, lr, lt = head(f)
+        e_rot, e_trans = geodesic(R, R_true[idx]), (t - t_true[idx]).norm(dim=1)
+        unc = (lr - torch.log(e_rot.detach() + 1e-3)).abs() + (lt - torch.log(e_trans.detach() + 1e-3)).abs()
+        return (e_rot + e_trans * scale + 0.1 * unc).mean()
+    return step
+
+
+def _calibrate(loc: Localizer, images: np.ndarray, poses: np.ndarray, K: np.ndarray) -> float:
+    """Median over held-out views of (true error / predicted σ), rotation and translation together."""
+    pred = loc.predict(list(images), [K] * len(images))
+    ratios = []
+    for i, T in enumerate(pred.T_world_cam):
+        if np.isfinite(T).all():
+            E = np.linalg.inv(poses[i]) @ T
+            ratios += [np.linalg.norm(E[:3, 3]) / pred.sigma_trans[i],
+                       np.arccos(np.clip((np.trace(E[:3, :3]) - 1) / 2, -1, 1)) / pred.sigma_rot[i]]
+    return float(max(np.median(ratios), 1.0)) if ratios else 1.0

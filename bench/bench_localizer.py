@@ -1,0 +1,114 @@
+"""The neural localizer alone on 7-Scenes RedKitchen: trained on one run of frames, tested on another.
+
+Training: source frames 0-598 (300 frames) with their reference poses, plus renders of their fused
+scan; test: frames 600-998 (every 2nd stored frame: 100 frames), never seen in training. Reported per
+model (``absolute``: pose regression, the reference's design; ``coordinates``: scene coordinates +
+PnP): median translation and rotation error, the share within 0.25 m / 10° and 5 cm / 5°, the
+correlation of the predicted σ with the error, training time and inference ms/frame. Beside them, in
+the same run: the best constant prediction and the oracle nearest training pose (what perfect image
+retrieval over the training frames would give). Published figures for context (averages over the 7
+scenes, not this split): PoseNet 0.44 m / 10.4°, MapNet 0.21 m / 7.8° (RedKitchen alone: 0.23 m / 4.9°).
+
+    python bench/bench_localizer.py [--models absolute,coordinates] [--set KEY=VALUE ...] [--tag NAME]
+        # -> bench/results/localizer_7scenes[-NAME].json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+from a2s_slam.capture import open_capture  # noqa: E402
+from a2s_slam.config import load_config  # noqa: E402
+from a2s_slam.geometry import project_to_so3, rotation_angle  # noqa: E402
+from a2s_slam.localizer import LocalizerConfig, train_localizer  # noqa: E402
+from a2s_slam.log import setup_logging  # noqa: E402
+
+DATA = ROOT.parent / "shared" / "data" / "7scenes-redkitchen"
+
+
+def frames(source, indices):
+    out = []
+    for i in indices:
+        m = source.meta(i)
+        T = m.reference_pose.copy()
+        T[:3, :3] = project_to_so3(T[:3, :3])  # the stored rotations are slightly non-orthonormal
+        out.append((source.read_rgb(i).decode(), T, source.read_depth(i), m.K_rgb, m.K_depth))
+    return out
+
+
+def errors(T: np.ndarray, test) -> tuple[np.ndarray, np.ndarray]:
+    t = np.array([np.linalg.norm(T[k][:3, 3] - f[1][:3, 3]) if np.isfinite(T[k]).all() else np.inf
+                  for k, f in enumerate(test)])
+    r = np.array([np.degrees(rotation_angle(T[k][:3, :3].T @ f[1][:3, :3])) if np.isfinite(T[k]).all() else np.inf
+                  for k, f in enumerate(test)])
+    return t, r
+
+
+def summary(t: np.ndarray, r: np.ndarray) -> dict:
+    return {"median_m": float(np.median(t)), "median_deg": float(np.median(r)),
+            "within_25cm_10deg": float(np.mean((t < 0.25) & (r < 10))), "within_5cm_5deg": float(np.mean((t < 0.05) & (r < 5))),
+            "found": float(np.isfinite(t).mean())}
+
+
+def baselines(train, test) -> dict:
+    P = np.stack([f[1] for f in train])
+    const = np.eye(4)
+    const[:3, 3] = P[:, :3, 3].mean(0)
+    U, _, Vt = np.linalg.svd(P[:, :3, :3].sum(0))
+    const[:3, :3] = U @ np.diag([1, 1, np.linalg.det(U @ Vt)]) @ Vt
+    nearest = []
+    for f in test:  # the training pose closest to the truth (distance + angle / 30° per m)
+        d = np.linalg.norm(P[:, :3, 3] - f[1][:3, 3], axis=1)
+        a = np.array([np.degrees(rotation_angle(R.T @ f[1][:3, :3])) for R in P[:, :3, :3]])
+        nearest.append(P[np.argmin(d + a / 30)])
+    return {"constant": summary(*errors([const] * len(test), test)),
+            "oracle_nearest_training_pose": summary(*errors(nearest, test))}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser()
+    p.add_argument("--models", default="absolute,coordinates")
+    p.add_argument("--set", action="append", default=[], dest="overrides")
+    p.add_argument("--tag", default="")
+    args = p.parse_args()
+    setup_logging()
+    source = open_capture(DATA)
+    ids = source.ids
+    train = frames(source, [i for i, n in enumerate(ids) if n < 600])
+    test = frames(source, [i for i, n in enumerate(ids) if n >= 600][::2])
+    up = -np.loadtxt(DATA / "gravity-direction.txt")
+    out = {"split": {"train_frames": len(train), "train_source_frames": "0-598", "test_frames": len(test),
+                     "test_source_frames": "600-998, every 4th"},
+           "overrides": args.overrides, "machine": {"cpus": os.cpu_count(), "python": platform.python_version()},
+           "baselines": baselines(train, test), "models": {}}
+    for model in args.models.split(","):
+        config = load_config(LocalizerConfig, None, args.overrides + [f"model={model}"])
+        loc = train_localizer(train, up, config)
+        t0 = time.perf_counter()
+        pred = loc.predict([f[0] for f in test], [f[3] for f in test])
+        ms = (time.perf_counter() - t0) / len(test) * 1000
+        t, r = errors(pred.T_world_cam, test)
+        ok = np.isfinite(t) & (t > 0)
+        out["models"][model] = summary(t, r) | {
+            "sigma_error_log_correlation_m": float(np.corrcoef(np.log(pred.sigma_trans[ok]), np.log(t[ok]))[0, 1]),
+            "median_sigma_m": float(np.median(pred.sigma_trans[ok])),
+            "inference_ms_per_frame": ms, "training": loc.stats, "config": config.model_dump()}
+        print(model, json.dumps(out["models"][model] | {"training": None, "config": None}))
+    print("baselines", json.dumps(out["baselines"]))
+    path = ROOT / "bench" / "results" / f"localizer_7scenes{'-' + args.tag if args.tag else ''}.json"
+    path.write_text(json.dumps(out, indent=1))
+    print("wrote", path)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,92 @@
+"""The neural localizer: trained on a tiny synthetic walkthrough, it places the other videos' frames
+(other days: other light, moved furniture) better than the best constant prediction; its scan renders
+agree with the ground truth; a trained localizer round-trips through bytes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from a2s_slam.capture import open_capture
+from a2s_slam.geometry import rotation_angle
+from a2s_slam.localizer import Localizer, LocalizerConfig, train_localizer
+from a2s_slam.localizer_views import ScanRenderer, fuse_scan, look_rotation, scale_intrinsics
+from a2s_slam.synth.generate import generate
+from a2s_slam.synth.presets import get_preset
+
+TINY = LocalizerConfig(width=128, renders=400, calibration_renders=0, epochs=40, copies=2)
+
+
+def frames_of(folder):
+    src = open_capture(folder)
+    truth = np.load(folder / "ground_truth.npz")["T_world_cam"]
+    out = []
+    for i in range(len(src)):
+        m = src.meta(i)
+        out.append((src.read_rgb(i).decode(), truth[i], src.read_depth(i), m.K_rgb, m.K_depth))
+    return out
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    root = tmp_path_factory.mktemp("tiny-localizer")
+    generate(get_preset("tiny", walkthrough_frames=60), root, seed=0)
+    folders = sorted(p for p in root.iterdir() if p.is_dir())
+    walk = frames_of(folders[0])
+    others = [f for folder in folders[1:] for f in frames_of(folder)]
+    return walk, others, train_localizer(walk, np.array([0.0, 0.0, 1.0]), TINY)
+
+
+def errors(T, frames):
+    t = np.array([np.linalg.norm(T[k][:3, 3] - f[1][:3, 3]) for k, f in enumerate(frames)])
+    r = np.array([np.degrees(rotation_angle(T[k][:3, :3].T @ f[1][:3, :3])) for k, f in enumerate(frames)])
+    return np.median(t), np.median(r)
+
+
+def constant_prediction(walk, frames):
+    """The best constant guess from the training poses: their mean position and chordal mean rotation."""
+    T = np.eye(4)
+    T[:3, 3] = np.mean([f[1][:3, 3] for f in walk], 0)
+    U, _, Vt = np.linalg.svd(np.sum([f[1][:3, :3] for f in walk], 0))
+    T[:3, :3] = U @ np.diag([1, 1, np.linalg.det(U @ Vt)]) @ Vt
+    return errors([T] * len(frames), frames)
+
+
+def test_tiny_localizer_beats_a_constant_prediction(tiny):
+    walk, others, loc = tiny
+    pred = loc.predict([f[0] for f in others], [f[3] for f in others])
+    t, r = errors(pred.T_world_cam, others)
+    t0, r0 = constant_prediction(walk, others)
+    assert t < 0.8 * t0 and r < 0.6 * r0, (t, r, t0, r0)  # measured: 1.04 m / 31° against 1.63 m / 88°
+    assert (pred.sigma_trans > 0).all() and np.isfinite(pred.information).all()
+    assert loc.stats["renders"] == TINY.renders and loc.stats["views"] == TINY.copies * (len(walk) + TINY.renders)
+
+
+def test_a_localizer_round_trips_through_bytes(tiny):
+    walk, others, loc = tiny
+    again = Localizer.from_bytes(loc.to_bytes())
+    rgbs, Ks = [f[0] for f in others[:5]], [f[3] for f in others[:5]]
+    np.testing.assert_allclose(again.predict(rgbs, Ks).T_world_cam, loc.predict(rgbs, Ks).T_world_cam, atol=1e-9)
+
+
+def test_scan_renders_see_the_walkthrough_depth(tiny):
+    """The fused scan ray cast from a walkthrough camera gives that frame's depth back (to about the
+    TSDF's voxel), so the renders' poses are true labels."""
+    walk, _, _ = tiny
+    renderer = ScanRenderer(fuse_scan(walk[::2], 5.0, 0.02, 320))
+    rgb, T, depth, K_rgb, K_depth = walk[10]
+    size = (depth.shape[1], depth.shape[0])
+    _, rendered = renderer.render(T, K_depth, size)
+    both = (rendered > 0) & (depth > 0)
+    assert both.mean() > 0.8  # of 94 % with depth (96 x 72 pixels: the scan has holes at grazing angles)
+    assert np.median(np.abs(rendered[both] - depth[both])) < 0.03  # about a voxel (4.7 cm here)
+
+
+def test_look_rotation_is_a_right_handed_camera_with_up_at_the_top():
+    R = look_rotation(np.array([1.0, 0, 0]), np.array([0, 0, 1.0]), 0.0)
+    np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+    assert np.isclose(np.linalg.det(R), 1.0)
+    np.testing.assert_allclose(R[:, 2], [1, 0, 0], atol=1e-12)  # looks along +x
+    np.testing.assert_allclose(R[:, 1], [0, 0, -1], atol=1e-12)  # image y (down) is world -z
+    K = scale_intrinsics(np.array([[100.0, 0, 49.5], [0, 100, 29.5], [0, 0, 1]]), (100, 60), (200, 120))
+    np.testing.assert_allclose(K[:2, 2], [99.5, 59.5])  # pixel centres stay pixel centres
