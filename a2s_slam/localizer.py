@@ -23,6 +23,7 @@ from __future__ import annotations
 import io
 import time
 from dataclasses import dataclass
+from typing import Literal
 
 import gtsam
 import numpy as np
@@ -39,7 +40,7 @@ from a2s_slam.log import log, progress
 
 class LocalizerConfig(StrictModel):
     enabled: bool = False  # a2s-register: train on the walkthrough, seed every other video with it
-    model: str = "absolute"  # "absolute" (pose regression, the reference's) or "coordinates" (scene coordinates + PnP)
+    model: Literal["absolute", "coordinates"] = "absolute"  # "absolute" (pose regression, the reference's) or "coordinates" (scene coordinates + PnP)
     width: int = 256  # image width the localizer sees (height keeps the aspect, a multiple of 32)
     max_frames: int = 500  # walkthrough frames used as training views (evenly spaced)
     renders: int = 1000  # rendered training views of the fused scan
@@ -239,8 +240,6 @@ class Localizer:
 def train_localizer(frames: list, up: np.ndarray, config: LocalizerConfig) -> Localizer:
     """Train f_θ on the walkthrough ``frames`` = [(rgb, T_world_cam, depth, K_rgb, K_depth), ...]
     (at most ``max_frames``, evenly spaced, are used); ``up``: the world's up direction."""
-    if config.model not in ("coordinates", "absolute"):
-        raise ValueError(f"localizer.model must be 'coordinates' or 'absolute', not {config.model!r}")
     torch.manual_seed(config.seed)
     torch.set_num_threads(config.torch_threads)
     t0 = time.perf_counter()

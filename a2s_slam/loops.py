@@ -39,7 +39,7 @@ class LoopConfig(StrictModel):
     icp_iterations: int = 20
     icp_refine_voxels: list[float] = [0.02, 0.01]  # m: a verified pose refined coarse to fine (max distance 2x)
     min_icp_fitness: float = 0.5  # fraction of b's points with a match in a after ICP
-    max_icp_rmse: float = 0.03  # m
+    max_icp_rmse: float = 0.04  # m (demo: median 3.2 cm over the pairs that reach ICP, at the 4 cm voxel)
     max_icp_correction: float = 0.25  # m: ICP moving far from its start (PnP, or a localizer seed) means one is wrong
     point_sigma: float = 0.02
     effective_points: float = 100.0

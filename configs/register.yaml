@@ -48,7 +48,7 @@ loops:
   - 0.02
   - 0.01
   min_icp_fitness: 0.5
-  max_icp_rmse: 0.03
+  max_icp_rmse: 0.04
   max_icp_correction: 0.25
   point_sigma: 0.02
   effective_points: 100.0
@@ -68,6 +68,37 @@ featuremetric:
   tolerance: 1.0e-06
   border: 4.0
   effective_points: 0.1
+localizer:
+  enabled: false
+  model: absolute
+  width: 256
+  max_frames: 500
+  renders: 1000
+  calibration_renders: 50
+  near_keyframes: 0.7
+  position_sigma: 0.25
+  elevation_deg: 45.0
+  azimuth_deg: 180.0
+  roll_deg: 30.0
+  min_coverage: 0.7
+  min_median_depth: 0.4
+  tsdf_voxel: 0.02
+  max_tsdf_resolution: 320
+  tsdf_frames: 150
+  max_depth: 5.0
+  copies: 2
+  cell_dropout: 0.2
+  epochs: 20
+  batch_size: 32
+  lr: 0.001
+  weight_decay: 0.0001
+  pnp_reprojection_px: 6.0
+  min_pnp_inliers: 30
+  seed: 0
+  torch_threads: 2
+  prior_sigma_floor_m: 0.05
+  prior_sigma_floor_deg: 2.0
+
 graph:
   gnc: true
   loss: tls

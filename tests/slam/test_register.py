@@ -254,3 +254,29 @@ def test_featuremetric_switch_adds_one_edge_per_icp_loop(registered, tmp_path, m
     printed = subprocess.run([view_command(rrd, web=False)[0], "rrd", "print", str(rrd)], capture_output=True,
                              text=True).stdout
     assert "scene/graph/featuremetric" in printed and "scene/graph/loop" in printed
+
+
+def test_localizer_switch_adds_one_prior_per_seeded_keyframe(registered, tmp_path, monkeypatch):
+    """On: the localizer is trained on the walkthrough (then cached), every keyframe of a video in the
+    graph that it found a pose for gets a robust prior, and the office (another room) stays
+    unregistered whatever the localizer says about it."""
+    import a2s_slam.seeding as seeding
+
+    batch_ws, batch = registered
+    shutil.copytree(batch_ws.path, tmp_path / "ws")
+    ws = Workspace(tmp_path / "ws")
+    config = RegisterConfig(walkthrough="walk")
+    config.localizer = config.localizer.model_copy(update={"enabled": True, "width": 128, "renders": 150,
+                                                           "calibration_renders": 20, "epochs": 8})
+    report = register(ws, config)
+    assert batch["localizer"] == {"enabled": False}
+    loc = report["localizer"]
+    in_graph = [n for n in ("day2", "office") if report["videos"][n]["state"] == "registered"]
+    assert in_graph == ["day2"] and report["videos"]["office"]["state"] == "unregistered"
+    assert loc["priors"] == sum(loc["videos"][n]["seeded"] for n in in_graph) > 0
+    assert loc["videos"]["day2"]["seeded"] == loc["videos"]["day2"]["keyframes"]
+    g2o = (ws.path / "registration" / "graph.g2o").read_text()
+    assert g2o.count("kind=localizer") == loc["priors"]
+    monkeypatch.setattr(seeding, "train_localizer", lambda *a, **k: pytest.fail("the localizer was trained again"))
+    again = register(ws, config)
+    assert again["localizer"]["priors"] == loc["priors"]
