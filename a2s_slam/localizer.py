@@ -40,9 +40,11 @@ from a2s_slam.log import log, progress
 
 class LocalizerConfig(StrictModel):
     enabled: bool = False  # a2s-register: train on the walkthrough, seed every other video with it
-    model: Literal["absolute", "coordinates"] = "absolute"  # "absolute" (pose regression, the reference's) or "coordinates" (scene coordinates + PnP)
+    # "coordinates" (scene coordinates + PnP; 7-Scenes held out: 0.23 m / 7.7°) or "absolute" (pose
+    # regression, the reference's design: 0.40 m / 13.5°); bench/bench_localizer.py
+    model: Literal["absolute", "coordinates"] = "coordinates"
     width: int = 256  # image width the localizer sees (height keeps the aspect, a multiple of 32)
-    max_frames: int = 500  # walkthrough frames used as training views (evenly spaced)
+    max_frames: int = 300  # walkthrough frames used as training views (evenly spaced; 300: about 10 min)
     renders: int = 1000  # rendered training views of the fused scan
     calibration_renders: int = 50  # further renders, held out, that calibrate the uncertainty
     near_keyframes: float = 0.7  # share of render positions near a walkthrough camera (the rest: their box)
@@ -58,6 +60,7 @@ class LocalizerConfig(StrictModel):
     max_depth: float = 5.0  # m, fused depth
     copies: int = 2  # augmented copies of every view
     cell_dropout: float = 0.2  # absolute model, training: each feature cell zeroed with this probability
+    head_width: int = 128  # coordinates model: channels of its convolutions (its 1x1 layers: twice this)
     epochs: int = 20
     batch_size: int = 32
     lr: float = 1e-3  # AdamW, one-cycle
@@ -232,7 +235,7 @@ class Localizer:
     def from_bytes(cls, data: bytes) -> "Localizer":
         d = torch.load(io.BytesIO(data), weights_only=False)
         config = LocalizerConfig(**d["config"])
-        head = CoordinateHead() if config.model == "coordinates" else PoseHead()
+        head = CoordinateHead(config.head_width) if config.model == "coordinates" else PoseHead()
         head.load_state_dict(d["head"])
         return cls(config, head.eval(), d["centre"], d["scale"], tuple(d["size"]), d["inflation"], d["stats"])
 
@@ -256,7 +259,7 @@ def train_localizer(frames: list, up: np.ndarray, config: LocalizerConfig) -> Lo
     centres = poses[:, :3, 3]
     centre = centres.mean(0)
     scale = float(np.sqrt(((centres - centre) ** 2).sum(1).mean()) + 1e-6)
-    head = CoordinateHead() if config.model == "coordinates" else PoseHead()
+    head = CoordinateHead(config.head_width) if config.model == "coordinates" else PoseHead()
     step = _coordinate_step(coords, centre, scale) if config.model == "coordinates" else \
         _pose_step(poses, centre, scale, config)
     opt = torch.optim.AdamW(head.parameters(), lr=config.lr, weight_decay=config.weight_decay)

@@ -70,9 +70,9 @@ featuremetric:
   effective_points: 0.1
 localizer:
   enabled: false
-  model: absolute
+  model: coordinates
   width: 256
-  max_frames: 500
+  max_frames: 300
   renders: 1000
   calibration_renders: 50
   near_keyframes: 0.7
@@ -88,6 +88,7 @@ localizer:
   max_depth: 5.0
   copies: 2
   cell_dropout: 0.2
+  head_width: 128
   epochs: 20
   batch_size: 32
   lr: 0.001

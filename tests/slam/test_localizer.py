@@ -29,12 +29,19 @@ def frames_of(folder):
 
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory):
+    """(walkthrough frames, the other videos' frames, model -> localizer trained on the walkthrough)."""
     root = tmp_path_factory.mktemp("tiny-localizer")
     generate(get_preset("tiny", walkthrough_frames=60), root, seed=0)
     folders = sorted(p for p in root.iterdir() if p.is_dir())
     walk = frames_of(folders[0])
     others = [f for folder in folders[1:] for f in frames_of(folder)]
-    return walk, others, train_localizer(walk, np.array([0.0, 0.0, 1.0]), TINY)
+    trained = {}
+
+    def localizer(model):
+        if model not in trained:
+            trained[model] = train_localizer(walk, np.array([0.0, 0.0, 1.0]), TINY.model_copy(update={"model": model}))
+        return trained[model]
+    return walk, others, localizer
 
 
 def errors(T, frames):
@@ -52,18 +59,23 @@ def constant_prediction(walk, frames):
     return errors([T] * len(frames), frames)
 
 
-def test_tiny_localizer_beats_a_constant_prediction(tiny):
-    walk, others, loc = tiny
+@pytest.mark.parametrize("model", ["absolute", "coordinates"])
+def test_tiny_localizer_beats_a_constant_prediction(tiny, model):
+    walk, others, localizer = tiny
+    loc = localizer(model)
     pred = loc.predict([f[0] for f in others], [f[3] for f in others])
-    t, r = errors(pred.T_world_cam, others)
+    found = np.isfinite(pred.T_world_cam).all(axis=(1, 2))
+    assert found.mean() > 0.8
+    t, r = errors(pred.T_world_cam[found], [f for f, ok in zip(others, found) if ok])
     t0, r0 = constant_prediction(walk, others)
-    assert t < 0.8 * t0 and r < 0.6 * r0, (t, r, t0, r0)  # measured: 1.04 m / 31° against 1.63 m / 88°
-    assert (pred.sigma_trans > 0).all() and np.isfinite(pred.information).all()
+    assert t < 0.8 * t0 and r < 0.6 * r0, (t, r, t0, r0)
+    assert (pred.sigma_trans[found] > 0).all() and np.isfinite(pred.information).all()
     assert loc.stats["renders"] == TINY.renders and loc.stats["views"] == TINY.copies * (len(walk) + TINY.renders)
 
 
 def test_a_localizer_round_trips_through_bytes(tiny):
-    walk, others, loc = tiny
+    walk, others, localizer = tiny
+    loc = localizer("coordinates")
     again = Localizer.from_bytes(loc.to_bytes())
     rgbs, Ks = [f[0] for f in others[:5]], [f[3] for f in others[:5]]
     np.testing.assert_allclose(again.predict(rgbs, Ks).T_world_cam, loc.predict(rgbs, Ks).T_world_cam, atol=1e-9)

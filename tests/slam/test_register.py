@@ -266,8 +266,10 @@ def test_localizer_switch_adds_one_prior_per_seeded_keyframe(registered, tmp_pat
     shutil.copytree(batch_ws.path, tmp_path / "ws")
     ws = Workspace(tmp_path / "ws")
     config = RegisterConfig(walkthrough="walk")
-    config.localizer = config.localizer.model_copy(update={"enabled": True, "width": 128, "renders": 150,
-                                                           "calibration_renders": 20, "epochs": 8})
+    # the pose-regression head always answers (the coordinates head may find too few PnP inliers on
+    # a localizer this small), so every keyframe of day2 is seeded
+    config.localizer = config.localizer.model_copy(update={"enabled": True, "model": "absolute", "width": 128,
+                                                           "renders": 150, "calibration_renders": 20, "epochs": 8})
     report = register(ws, config)
     assert batch["localizer"] == {"enabled": False}
     loc = report["localizer"]
