@@ -88,12 +88,12 @@ def seed_videos(loc: Localizer, tracks, config: LocalizerConfig, tolerance_m: fl
             hyps = [pred.T_world_cam[k] @ np.linalg.inv(odo[n]) for n, k in enumerate(found)]
             best, support = None, 0
             for n in np.argsort([pred.sigma_trans[k] for k in found])[:candidates]:  # the most certain frames
-                agree = sum(np.linalg.norm((hyps[n] @ T_o)[:3, 3] - pred.T_world_cam[k][:3, 3]) < tolerance_m and
+                agree = sum(bool(np.linalg.norm((hyps[n] @ T_o)[:3, 3] - pred.T_world_cam[k][:3, 3]) < tolerance_m and
                             np.degrees(rotation_angle((hyps[n] @ T_o)[:3, :3].T @ pred.T_world_cam[k][:3, :3]))
-                            < tolerance_deg for T_o, k in zip(odo, found))
+                            < tolerance_deg) for T_o, k in zip(odo, found))
                 if agree > support:
                     best, support = hyps[n], agree
-            seeds.support[t.name] = (support, len(found))
+            seeds.support[t.name] = (int(support), len(found))
             if best is not None and support >= min_support:
                 seeds.placement[t.name] = best
             log.info("localizer: %s %s (%d of %d seeded keyframes agree)", t.name,

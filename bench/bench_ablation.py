@@ -9,7 +9,7 @@ say what each computed). Per variant: each placed video's mean rotation (°) and
 error after one rigid alignment of all frames, their mean over the videos other than the
 walkthrough, the ATE, and which videos stayed unregistered.
 
-    python bench/bench_ablation.py --dataset 7scenes|synthetic [--variants a,b,...] [--set KEY=VALUE ...]
+    python bench/bench_ablation.py --dataset 7scenes|synthetic [--variants a,b,...] [--set KEY=VALUE ...] [--reuse]
         # -> bench/results/ablation_<dataset>.json
 """
 
@@ -58,14 +58,21 @@ def prepare(dataset: str, work: Path) -> tuple[Workspace, list[str], Path | None
     return ws, folders[0].name, reference
 
 
+def reuse(dataset: str, work: Path) -> tuple[Workspace, str, Path | None]:
+    ws = Workspace(work / "ws")
+    return ws, ws.videos()[0], None if dataset == "7scenes" else work / "captures"
+
+
 def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--dataset", choices=["7scenes", "synthetic"], required=True)
     p.add_argument("--variants", default=",".join(VARIANTS))
     p.add_argument("--set", action="append", default=[], dest="overrides")
+    p.add_argument("--reuse", action="store_true", help="keep the workspace of an earlier run (and its caches)")
     args = p.parse_args()
     setup_logging()
-    ws, walkthrough, reference = prepare(args.dataset, ROOT / "bench" / "work" / f"ablation-{args.dataset}")
+    work = ROOT / "bench" / "work" / f"ablation-{args.dataset}"
+    ws, walkthrough, reference = reuse(args.dataset, work) if args.reuse else prepare(args.dataset, work)
     out = {"dataset": args.dataset, "overrides": args.overrides, "variants": {}}
     for name in args.variants.split(","):
         config = load_config(RegisterConfig, None, args.overrides + VARIANTS[name] + [f"walkthrough={walkthrough}"])
