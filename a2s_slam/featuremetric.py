@@ -22,7 +22,7 @@ import torch
 import torch.nn.functional as F
 
 from a2s_slam.config import StrictModel
-from a2s_slam.features import _xfeat
+from a2s_slam.features import dense_descriptors, dense_size
 
 
 class FeaturemetricConfig(StrictModel):
@@ -65,14 +65,11 @@ class FeaturemetricResult:
 def dense_features(rgb: np.ndarray, config: FeaturemetricConfig) -> DenseFeatures:
     """XFeat's dense descriptor map of an (H, W, 3) uint8 image."""
     torch.set_num_threads(config.torch_threads)
-    xfeat = _xfeat(1024, 0.05)
     height, width = rgb.shape[:2]
     x = torch.from_numpy(np.array(rgb)).permute(2, 0, 1)[None].float() / 255.0
-    h = max(32, round(height * config.width / width / 32) * 32)  # XFeat wants multiples of 32
-    x = F.interpolate(x, size=(h, config.width), mode="bilinear", antialias=True, align_corners=False)
-    with torch.no_grad():
-        descriptors = xfeat.net(x)[0]
-    return DenseFeatures(F.normalize(descriptors, dim=1)[0], (width, height))
+    w, h = dense_size(width, height, config.width)
+    x = F.interpolate(x, size=(h, w), mode="bilinear", antialias=True, align_corners=False)
+    return DenseFeatures(dense_descriptors(x)[0], (width, height))
 
 
 def _hat(w: torch.Tensor) -> torch.Tensor:

@@ -39,6 +39,18 @@ def _xfeat(max_keypoints: int, detection_threshold: float):
         return XFeat(top_k=max_keypoints, detection_threshold=detection_threshold)
 
 
+def dense_size(width: int, height: int, target_width: int) -> tuple[int, int]:
+    """(w, h) an image of ``width`` x ``height`` is resized to for XFeat's dense map: ``target_width``
+    wide, the aspect kept, the height a multiple of 32 (XFeat wants multiples of 32)."""
+    return target_width, max(32, round(height * target_width / width / 32) * 32)
+
+
+def dense_descriptors(images: torch.Tensor) -> torch.Tensor:
+    """XFeat's L2-normalised dense descriptors (N, 64, H/8, W/8) of (N, 3, H, W) images in [0, 1]."""
+    with torch.no_grad():
+        return torch.nn.functional.normalize(_xfeat(1024, 0.05).net(images)[0], dim=1)
+
+
 def global_descriptor(keypoints: np.ndarray, descriptors: np.ndarray, scores: np.ndarray, size) -> np.ndarray:
     """Score-weighted mean of the local descriptors over the whole image and over a 2x2 grid, each
     signed-square-rooted, concatenated and L2-normalised (a small spatial pyramid of XFeat)."""

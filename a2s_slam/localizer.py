@@ -33,7 +33,8 @@ import torch.nn.functional as F
 from torch import nn
 
 from a2s_slam.config import StrictModel
-from a2s_slam.features import _xfeat
+from a2s_slam.features import dense_descriptors
+from a2s_slam.geometry import rotation_angle
 from a2s_slam.localizer_views import cell_centres, resize, scale_intrinsics, training_views
 from a2s_slam.log import log, progress
 
@@ -86,13 +87,8 @@ class Prediction:
 def frozen_features(rgbs: np.ndarray, threads: int) -> torch.Tensor:
     """XFeat's L2-normalised dense descriptors (N, 64, h/8, w/8), float16, of (N, h, w, 3) uint8 images."""
     torch.set_num_threads(threads)
-    net = _xfeat(1024, 0.05).net
-    out = []
-    with torch.no_grad():
-        for i in range(0, len(rgbs), 32):
-            x = torch.from_numpy(np.ascontiguousarray(rgbs[i:i + 32])).permute(0, 3, 1, 2).float() / 255
-            out.append(F.normalize(net(x)[0], dim=1).half())
-    return torch.cat(out)
+    return torch.cat([dense_descriptors(torch.from_numpy(np.ascontiguousarray(rgbs[i:i + 32])).permute(0, 3, 1, 2)
+                                        .float() / 255).half() for i in range(0, len(rgbs), 32)])
 
 
 class CoordinateHead(nn.Module):
@@ -319,6 +315,5 @@ def _calibrate(loc: Localizer, images: np.ndarray, poses: np.ndarray, K: np.ndar
     for i, T in enumerate(pred.T_world_cam):
         if np.isfinite(T).all():
             E = np.linalg.inv(poses[i]) @ T
-            ratios += [np.linalg.norm(E[:3, 3]) / pred.sigma_trans[i],
-                       np.arccos(np.clip((np.trace(E[:3, :3]) - 1) / 2, -1, 1)) / pred.sigma_rot[i]]
+            ratios += [np.linalg.norm(E[:3, 3]) / pred.sigma_trans[i], rotation_angle(E[:3, :3]) / pred.sigma_rot[i]]
     return float(max(np.median(ratios), 1.0)) if ratios else 1.0

@@ -16,13 +16,9 @@ import torch
 import torch.nn.functional as F
 
 from a2s_slam.errors import A2SError
+from a2s_slam.features import dense_size
 from a2s_slam.log import progress
 from a2s_slam.pointcloud import points_from_depth, transform
-
-
-def input_size(width: int, height: int, target_width: int) -> tuple[int, int]:
-    """(w, h) of the localizer's images for a camera of ``width`` x ``height`` (h a multiple of 32)."""
-    return target_width, max(32, round(height * target_width / width / 32) * 32)
 
 
 def scale_intrinsics(K: np.ndarray, size_from: tuple[int, int], size_to: tuple[int, int]) -> np.ndarray:
@@ -198,7 +194,7 @@ def training_views(frames: list, up: np.ndarray, config) -> tuple[np.ndarray, np
     scan from sampled cameras, every view ``copies`` times augmented."""
     rng = np.random.default_rng(config.seed)
     rgb0, _, _, K_rgb, _ = frames[0]
-    size = input_size(rgb0.shape[1], rgb0.shape[0], config.width)
+    size = dense_size(rgb0.shape[1], rgb0.shape[0], config.width)
     K = scale_intrinsics(K_rgb, (rgb0.shape[1], rgb0.shape[0]), size)
     rays = camera_rays(K, size)
     small = (size[0] // 4, size[1] // 4)

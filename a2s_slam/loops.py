@@ -136,7 +136,7 @@ def verify(a: Keyframe, b: Keyframe, config: LoopConfig, T_seed: np.ndarray | No
     from the localizer's placements), a pair whose features fail to give a pose is tried once more by
     ICP from the seed, through the same gates (the correction now measured from the seed)."""
     v = _verify_features(a, b, config)
-    if v.ok or T_seed is None or v.T_ab is not None or "ICP" in v.reason:
+    if v.ok or T_seed is None or "icp_fitness" in v.stats:  # passed, no seed, or failed at ICP itself
         return v
     v.stats["start"] = "localizer"
     v.stats["features_failed"] = v.reason

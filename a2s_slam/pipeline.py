@@ -111,9 +111,10 @@ def _register(ws: Workspace, names: list[str], walkthrough: str, config: Registe
         with _timed(timings, "localizer"):
             seeds = seed_videos(cached_localizer(ws, tracks[0], config), tracks, config.localizer)  # f_θ seeds
     with _timed(timings, "loops"):
-        T_world = seeds.placed_keyframes(tracks) | place_walkthrough(tracks[0])
+        seeded = seeds.placed_keyframes(tracks)
+        T_world = seeded | place_walkthrough(tracks[0])
         pairs = candidates([kf for t in tracks for kf in t.keyframes], T_world, config.loops)  # retrieval+proximity
-        checks = verify_pairs(ws, pairs, by_key, config, T_world, set(seeds.placed_keyframes(tracks)))  # ICP edges
+        checks = verify_pairs(ws, pairs, by_key, config, T_world, set(seeded))  # ICP edges
         dense = featuremetric_edges(ws, checks, by_key, config)  # dense feature alignment of verified pairs
     with _timed(timings, "graph"):
         placement = initial_placement(tracks, checks, config.loops)  # where each video's loops agree it is
@@ -394,7 +395,7 @@ def localizer_report(tracks, seeds: Seeds, result, prior_ids: dict[int, int], co
             "videos": videos}
 
 
-def video_states(tracks, checks, placement: Placement, result, edge_ids, seeds: Seeds | None = None) -> dict[str, dict]:
+def video_states(tracks, checks, placement: Placement, result, edge_ids, seeds: Seeds) -> dict[str, dict]:
     """registered / unregistered with the reason, from what connects each video to the walkthrough."""
     anchor = tracks[0].keyframes[0].key
     main = next(c for c in result.components if anchor in c)
@@ -421,7 +422,7 @@ def video_states(tracks, checks, placement: Placement, result, edge_ids, seeds: 
             else:
                 state["reason"] = f"its {ok} verified loops were rejected as outliers by the pose graph"
             state["confidence"] = 0.0
-            if seeds is not None and t.name in seeds.placement:
+            if t.name in seeds.placement:
                 agree, seeded = seeds.support[t.name]
                 state["reason"] += (f"; the localizer placed it ({agree} of {seeded} seeded keyframes agree), "
                                     "which alone does not register a video")

@@ -88,9 +88,11 @@ def seed_videos(loc: Localizer, tracks, config: LocalizerConfig, tolerance_m: fl
             hyps = [pred.T_world_cam[k] @ np.linalg.inv(odo[n]) for n, k in enumerate(found)]
             best, support = None, 0
             for n in np.argsort([pred.sigma_trans[k] for k in found])[:candidates]:  # the most certain frames
-                agree = sum(bool(np.linalg.norm((hyps[n] @ T_o)[:3, 3] - pred.T_world_cam[k][:3, 3]) < tolerance_m and
-                            np.degrees(rotation_angle((hyps[n] @ T_o)[:3, :3].T @ pred.T_world_cam[k][:3, :3]))
-                            < tolerance_deg) for T_o, k in zip(odo, found))
+                agree = 0
+                for T_o, k in zip(odo, found):
+                    E = np.linalg.inv(hyps[n] @ T_o) @ pred.T_world_cam[k]  # where it puts k against k's seed
+                    agree += bool(np.linalg.norm(E[:3, 3]) < tolerance_m
+                                  and np.degrees(rotation_angle(E[:3, :3])) < tolerance_deg)
                 if agree > support:
                     best, support = hyps[n], agree
             seeds.support[t.name] = (int(support), len(found))
