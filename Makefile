@@ -38,11 +38,13 @@ demo: system-deps $(STAMP)
 	$(BIN)/a2s-evaluate --workspace $(DEMO)/workspace --reference $(DEMO)/captures
 	$(BIN)/a2s-view --workspace $(DEMO)/workspace --no-open
 	$(BIN)/a2s-status --workspace $(DEMO)/workspace
+	$(BIN)/a2s-behavior demo --world $(DEMO)/captures --out $(DEMO)/behavior
 	@echo
 	@echo "demo results:"
 	@echo "  workspace (catalog, frames, registration, logs): $(DEMO)/workspace"
 	@echo "  synthetic captures with their ground truth:       $(DEMO)/captures"
 	@echo "  rerun recordings: $(DEMO)/workspace/recordings/registration.rrd and captures.rrd"
+	@echo "  behaviour (model trained on the world's ground-truth motion, samples): $(DEMO)/behavior/behaviour.rrd"
 	@echo "  open one with:    $(BIN)/a2s-view $(DEMO)/workspace/recordings/registration.rrd"
 
 # The benchmarks that take minutes; the long ones (synthetic month, the big g2o graphs) are run by hand:

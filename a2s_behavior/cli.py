@@ -1,0 +1,209 @@
+"""``a2s-behavior train|eval|sample|predict``: learn behaviour from motion, measure it, use it."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from a2s_behavior import datasets
+from a2s_behavior.config import VARIANTS, BehaviorConfig, variant
+from a2s_behavior.data import heading_of, load_motion
+from a2s_behavior.encode import Windows, from_frame, make_windows, to_frame, window_at
+from a2s_behavior.evaluate import METRICS, evaluate, sample_method
+from a2s_behavior.train import CHECKPOINT, Batches, load, train
+from a2s_slam.cli import add_config_args, run_command
+from a2s_slam.config import load_config
+from a2s_slam.errors import A2SError
+from a2s_slam.log import log, out, setup_logging
+
+
+def windows_of(cfg: BehaviorConfig, motions, stride: int | None = None) -> Windows:
+    spec = cfg.data.spec(ego=cfg.model.frame == "ego")
+    if stride is not None:
+        spec = type(spec)(**{**spec.__dict__, "stride": stride})
+    usable = datasets.usable(motions, spec.frames)
+    if not usable:
+        raise A2SError(f"no motion of the {cfg.data.dataset} dataset is as long as one window ({spec.frames} frames)")
+    return make_windows(usable, spec, cfg.data.max_observers)
+
+
+def test_windows(cfg: BehaviorConfig, test) -> Windows:
+    """Every test window (stride 1); ETH/UCY: exactly the standard protocol's windows."""
+    usable = datasets.usable(test, cfg.data.past + cfg.data.future)
+    w = windows_of(cfg, usable, stride=1)
+    if cfg.data.dataset == "eth-ucy":
+        keep = datasets.eth_ucy_test_keys(cfg.data)
+        w = w.take([i for i, k in enumerate(datasets.eth_ucy_window_keys(usable, w)) if k in keep])
+    return w
+
+
+def fit(cfg: BehaviorConfig, out_dir: Path, train_motions=None):
+    """Train (or resume, or reuse a finished) model of ``cfg`` in ``out_dir``."""
+    if train_motions is None:
+        train_motions, _ = datasets.load_split(cfg.data)
+    return train(cfg, windows_of(cfg, train_motions), out_dir)
+
+
+@run_command
+def main(argv=None):
+    p = argparse.ArgumentParser(prog="a2s-behavior", description=__doc__)
+    sub = p.add_subparsers(dest="command", required=True)
+    t = sub.add_parser("train", help="train one method on the config's dataset")
+    t.add_argument("--out", type=Path, required=True, help="folder of the checkpoint and its resolved config")
+    t.add_argument("--method", default="ours", choices=list(VARIANTS), help="a row of the evaluation table")
+    add_config_args(t, "behavior.yaml")
+    e = sub.add_parser("eval", help="train (or reuse) and evaluate methods: minADE over K, mean ± std over trials")
+    e.add_argument("--out", type=Path, required=True, help="folder: one subfolder per method, eval.json")
+    e.add_argument("--methods", default=",".join(VARIANTS), help="comma-separated rows (default: all)")
+    e.add_argument("--no-control", action="store_true", help="skip the control table (path | goal, body | path)")
+    add_config_args(e, "behavior.yaml")
+    s = sub.add_parser("sample", help="sample behaviours of a trained model at one frame of a motion file")
+    s.add_argument("--checkpoint", type=Path, required=True)
+    s.add_argument("--motion", type=Path, required=True, help="a motion .npz (docs/formats.md)")
+    s.add_argument("--frame", type=int, required=True, help="the current frame (the last one observed)")
+    s.add_argument("--k", type=int, default=16)
+    s.add_argument("--goal", type=float, nargs=3, metavar=("X", "Y", "Z"), help="fix the goal (world frame)")
+    s.add_argument("--sampler", choices=["ddpm", "ddim"])
+    s.add_argument("--out", type=Path, required=True, help="samples .npz, world frame")
+    s.add_argument("-v", "--verbose", action="store_true")
+    r = sub.add_parser("predict", help="ETH/UCY: best-of-K predictions of every standard test window")
+    r.add_argument("--dataset", choices=["eth-ucy"], default="eth-ucy")
+    r.add_argument("--scene", required=True, choices=["eth", "hotel", "univ", "zara1", "zara2"])
+    r.add_argument("--k", type=int, default=20)
+    r.add_argument("--checkpoint", type=Path, help="a trained model (default: train or reuse the cached one)")
+    r.add_argument("--cache", type=Path, default=Path("bench/work/behavior-eth-ucy"),
+                   help="where the leave-one-out models are kept")
+    r.add_argument("--out", type=Path, required=True, help="the .npz to write")
+    add_config_args(r, "behavior-eth-ucy.yaml")
+    d = sub.add_parser("demo", help="the demo's stage: train on a synthetic world's ground truth (its last video "
+                       "held out), sample behaviours along the held-out video, write a rerun recording")
+    d.add_argument("--world", type=Path, required=True, help="a folder written by a2s-synth")
+    d.add_argument("--out", type=Path, required=True, help="folder for the model and behaviour.rrd")
+    d.add_argument("--every", type=float, default=2.0, help="seconds between sampled frames")
+    d.add_argument("--k", type=int, default=8)
+    add_config_args(d, "behavior-demo.yaml")
+    args = p.parse_args(argv)
+    setup_logging(args.verbose)
+    {"train": train_cmd, "eval": eval_cmd, "sample": sample_cmd, "predict": predict_cmd,
+     "demo": demo_cmd}[args.command](args)
+
+
+def _config(args, default: str) -> BehaviorConfig:
+    path = args.config or (Path("configs") / default if (Path("configs") / default).exists() else None)
+    return load_config(BehaviorConfig, path, args.overrides)
+
+
+def train_cmd(args):
+    cfg = variant(_config(args, "behavior.yaml"), args.method)
+    fit(cfg, args.out)
+    out.print(f"checkpoint: {args.out / CHECKPOINT}  (config: {args.out / 'config.yaml'})")
+
+
+def eval_cmd(args):
+    cfg = _config(args, "behavior.yaml")
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    for m in methods:
+        variant(cfg, m)  # unknown names fail before any training
+    train_motions, test_motions = datasets.load_split(cfg.data)
+    results = {"config": cfg.model_dump(mode="json"), "methods": {}}
+    path = args.out / "eval.json"
+    if path.exists():
+        results["methods"] = json.loads(path.read_text()).get("methods", {})
+    for name in methods:
+        c = variant(cfg, name)
+        model = fit(c, args.out / name, train_motions)
+        w = test_windows(c, test_motions)
+        b = Batches(w, c.data.spec(ego=c.model.frame == "ego"), c.model.use_scene)
+        e = c.eval
+        row = {"free": evaluate(model, w, b, e.k, e.trials, e.max_windows)}
+        if not args.no_control and c.model.method != "one_stage":
+            row["path_given_goal"] = evaluate(model, w, b, e.k, e.trials, e.max_windows, control="goal")
+            row["body_given_path"] = evaluate(model, w, b, e.k, e.trials, e.max_windows, control="path")
+        results["methods"][name] = row
+        args.out.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(results, indent=1))
+        log.info(f"{name}: " + ", ".join(f"{m} {row['free'][m]['mean']:.3f}" for m in METRICS))
+    out.print(table(results["methods"]))
+    out.print(f"results: {path}")
+
+
+def table(methods: dict) -> str:
+    """The evaluation table in the reference's layout (minADE, mean ± std over trials)."""
+    lines = ["| method | goal (m) | path (m) | orientation (rad) | body |", "|---|---|---|---|---|"]
+    for name, row in methods.items():
+        f = row["free"]
+        lines.append(f"| {name} | " + " | ".join(f"{f[m]['mean']:.3f} ± {f[m]['std']:.3f}" for m in METRICS) + " |")
+    lines += ["", "| control | path given goal (m) | body given path |", "|---|---|---|"]
+    for name, row in methods.items():
+        if "path_given_goal" in row:
+            lines.append(f"| {name} | {row['path_given_goal']['path']['mean']:.3f} | "
+                         f"{row['body_given_path']['body']['mean']:.3f} |")
+    return "\n".join(lines)
+
+
+def sample_cmd(args):
+    model = load(args.checkpoint)
+    cfg = model.cfg
+    spec = cfg.data.spec(ego=cfg.model.frame == "ego")
+    w = window_at(load_motion(args.motion), args.frame, spec, cfg.data.max_observers)
+    batch = Batches(w, spec, cfg.model.use_scene)(np.arange(1))
+    T = w.T_world_ego
+    goal = (torch.as_tensor(to_frame(T, np.array([[args.goal]]))[:, 0], dtype=torch.float32)
+            if args.goal is not None else None)
+    opts = {"sampler": args.sampler} if args.sampler else {}
+    s = {k: v[0].numpy().astype(np.float64) for k, v in
+         model.sample(batch, args.k, torch.Generator().manual_seed(0), goal=goal, **opts).items()}
+    np.savez(args.out, goal=from_frame(T, s["goal"][None])[0], path=from_frame(np.repeat(T, args.k, 0), s["path"][..., :3]),
+             heading=np.arctan2(s["path"][..., 4], s["path"][..., 3]) + heading_of(T)[0], body=s["body"],
+             frame=args.frame, T_world_ego=T[0], timestamps=(np.arange(1, spec.future + 1)) / spec.fps)
+    out.print(f"{args.k} behaviours from frame {args.frame} of {args.motion}: {args.out}")
+
+
+def demo_cmd(args):
+    from a2s_behavior.viz import record_behaviour
+
+    cfg = _config(args, "behavior-demo.yaml")
+    cfg = BehaviorConfig.model_validate({**cfg.model_dump(), "data": {**cfg.data.model_dump(), "dataset": "synthetic",
+                                                                      "root": str(args.world)}})
+    train_motions, test_motions = datasets.load_split(cfg.data)
+    model = fit(cfg, args.out / "model", train_motions)
+    m = test_motions[-1]
+    spec = cfg.data.spec()
+    samples = {}
+    for t in range(spec.past - 1, len(m) - 1, max(1, round(args.every * spec.fps))):
+        w = window_at(m, t, spec, cfg.data.max_observers)
+        s = model.sample(Batches(w, spec, cfg.model.use_scene)(np.arange(1)), args.k, torch.Generator().manual_seed(t))
+        T = np.repeat(w.T_world_ego, args.k, 0)
+        samples[t] = {"goal": from_frame(T, s["goal"][0].numpy()[:, None].astype(np.float64))[:, 0],
+                      "path": from_frame(T, s["path"][0, ..., :3].numpy().astype(np.float64))}
+    rrd = record_behaviour(m, samples, args.out / "behaviour.rrd")
+    out.print(f"behaviour: model {args.out / 'model'}, {len(samples)} x {args.k} behaviours sampled along "
+              f"{m.name} (held out): {rrd}")
+
+
+def predict_cmd(args):
+    cfg = _config(args, "behavior-eth-ucy.yaml")
+    cfg = BehaviorConfig.model_validate({**cfg.model_dump(), "data": {**cfg.data.model_dump(), "scene": args.scene}})
+    train_motions, test_motions = datasets.load_split(cfg.data)
+    model = load(args.checkpoint) if args.checkpoint else fit(cfg, args.cache / args.scene, train_motions)
+    usable = datasets.usable(test_motions, cfg.data.past + cfg.data.future)
+    w = test_windows(cfg, usable)
+    keys = datasets.eth_ucy_window_keys(usable, w)
+    b = Batches(w, cfg.data.spec(), cfg.model.use_scene)
+    s = sample_method(model, w, np.arange(len(w)), b, args.k, torch.Generator().manual_seed(0))
+    T = w.T_world_ego
+    n, k, F = len(w), args.k, cfg.data.future
+    samples = from_frame(np.repeat(T, k, 0), s["path"][..., :3].reshape(n * k, F, 3).astype(np.float64))
+    past = from_frame(T, w.past[..., :3].astype(np.float64))[..., :2]
+    future = from_frame(T, w.path[..., :3].astype(np.float64))[..., :2]
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    np.savez(args.out, frame_id=np.array([k_[2] for k_ in keys]), agent_id=np.array([k_[1] for k_ in keys]),
+             file=np.array([k_[0] for k_ in keys]), past=past, future=future,
+             samples=samples.reshape(n, k, F, 3)[..., :2])
+    ade = np.linalg.norm(samples.reshape(n, k, F, 3)[..., :2] - future[:, None], axis=-1)
+    out.print(f"{args.scene}: {n} windows, best-of-{k} ADE {ade.mean(-1).min(1).mean():.3f} m, "
+              f"FDE {ade[..., -1].min(1).mean():.3f} m -> {args.out}")

@@ -1,0 +1,105 @@
+"""The behaviour config (configs/behavior.yaml; every key documented in docs/behavior.md)."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field
+
+from a2s_behavior.encode import WindowSpec
+from a2s_slam.config import StrictModel
+
+
+class DataConfig(StrictModel):
+    dataset: Literal["synthetic", "eth-ucy", "dog", "motion"] = "synthetic"
+    fps: float = Field(10.0, gt=0, description="the rate windows are cut at (motions must match it)")
+    past: int = Field(8, ge=2, description="observed frames, the current one included (T' = 0.8 s at 10 fps)")
+    future: int = Field(56, ge=2, description="predicted frames (T* = 5.6 s at 10 fps)")
+    stride: int = Field(2, ge=1, description="frames between training windows")
+    max_observers: int = Field(1, ge=1, description="observers encoded, nearest first")
+    crop_cells: tuple[int, int, int] = (32, 32, 8)
+    crop_voxel: float = Field(0.2, gt=0)
+    root: str | None = Field(None, description="dataset folder (eth-ucy, dog; default ../shared/data/...) or, for "
+                             "synthetic, a world written by a2s-synth (default: simulated, no rendering)")
+    scene: Literal["eth", "hotel", "univ", "zara1", "zara2"] = Field("eth", description="eth-ucy: the left-out scene")
+    videos: int = Field(40, ge=2, description="synthetic: simulated agent videos")
+    frames: int = Field(600, ge=10, description="synthetic: frames per simulated video")
+    days: int = Field(10, ge=1, description="synthetic: days (the furniture moves between days)")
+    world_seed: int = Field(1, description="synthetic: the simulated world's seed")
+    test_videos: int = Field(8, ge=1, description="synthetic: the last videos, held out for evaluation")
+    test_fraction: float = Field(0.25, gt=0, lt=1, description="dog: the end of each clip held out")
+    train_files: list[str] = Field(default_factory=list, description="motion: training .npz files")
+    test_files: list[str] = Field(default_factory=list, description="motion: evaluation .npz files")
+
+    def spec(self, ego: bool = True) -> WindowSpec:
+        return WindowSpec(self.past, self.future, self.fps, self.stride, ego, tuple(self.crop_cells), self.crop_voxel)
+
+
+class ModelConfig(StrictModel):
+    method: Literal["hierarchical", "one_stage", "gaussian", "location_prior"] = "hierarchical"
+    use_observer: bool = True  # ω_o
+    use_scene: bool = True  # ω_s
+    use_past: bool = True  # ω_p
+    frame: Literal["ego", "world"] = "ego"
+    code_dim: int = Field(64, ge=4)
+    goal_hidden: int = Field(128, ge=16)
+    unet_base: int = Field(32, ge=8)
+    unet_levels: int = Field(2, ge=1, le=4)
+
+
+class DiffusionConfig(StrictModel):
+    steps: int = Field(50, ge=2)
+    schedule: Literal["cosine", "linear"] = "cosine"
+    cond_drop: float = Field(0.1, ge=0, lt=1, description="condition dropout for classifier-free guidance")
+    guidance: float = Field(1.0, ge=0, description="classifier-free guidance scale (1: conditional, 0: unconditional)")
+    sampler: Literal["ddpm", "ddim"] = "ddpm"
+    ddim_steps: int = Field(10, ge=1)
+    clip_x0: float | None = Field(5.0, gt=0, description="bound of the predicted x0 while sampling, in standard "
+                                  "deviations of the training data (null: unbounded)")
+
+
+class TrainConfig(StrictModel):
+    steps: int = Field(2000, ge=1)
+    batch: int = Field(64, ge=1)
+    lr: float = Field(1e-3, gt=0)
+    seed: int = 0
+    checkpoint_every: int = Field(500, ge=1)
+
+
+class EvalConfig(StrictModel):
+    k: int = Field(16, ge=1, description="samples per window (minADE over K)")
+    trials: int = Field(12, ge=1, description="repeats (mean ± std)")
+    max_windows: int = Field(200, ge=1, description="test windows (evenly spaced) per trial")
+    sampler: Literal["ddpm", "ddim"] = Field("ddim", description="the sampler evaluated (ddim: diffusion.ddim_steps "
+                                             "deterministic steps; ddpm: all diffusion.steps)")
+
+
+class BehaviorConfig(StrictModel):
+    data: DataConfig = DataConfig()
+    model: ModelConfig = ModelConfig()
+    diffusion: DiffusionConfig = DiffusionConfig()
+    train: TrainConfig = TrainConfig()
+    eval: EvalConfig = EvalConfig()
+
+
+# The methods of the evaluation table: ours, the baselines and the ablations, as config overrides.
+VARIANTS: dict[str, dict] = {
+    "ours": {},
+    "location_prior": {"model.method": "location_prior"},
+    "gaussian": {"model.method": "gaussian"},
+    "one_stage": {"model.method": "one_stage"},
+    "no_observer": {"model.use_observer": False},
+    "no_scene": {"model.use_scene": False},
+    "world_frame": {"model.frame": "world"},
+}
+
+
+def variant(cfg: BehaviorConfig, name: str) -> BehaviorConfig:
+    """``cfg`` with the overrides of the table row ``name`` (see ``VARIANTS``)."""
+    if name not in VARIANTS:
+        raise ValueError(f"unknown method {name!r}; choose from {', '.join(VARIANTS)}")
+    tree = cfg.model_dump()
+    for key, value in VARIANTS[name].items():
+        section, field = key.split(".")
+        tree[section][field] = value
+    return BehaviorConfig.model_validate(tree)

@@ -1,0 +1,96 @@
+"""minADE over K samples (goal m, path m, orientation rad, body rad or m), mean ± std over L trials,
+as the reference reports them; best-of-K ADE/FDE for 2-D trajectory benchmarks."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from a2s_behavior.baselines import LocationPrior
+from a2s_behavior.encode import Windows
+
+METRICS = ("goal", "path", "orientation", "body")
+
+
+def goal_error(goal_k: np.ndarray, goal: np.ndarray) -> np.ndarray:
+    """(N,) min over K of the goal's distance (m). goal_k (N, K, 3), goal (N, 3)."""
+    return np.linalg.norm(goal_k - goal[:, None], axis=-1).min(1)
+
+
+def path_error(path_k: np.ndarray, path: np.ndarray) -> np.ndarray:
+    """(N,) min over K of the mean distance over the future (m): minADE. path_k (N, K, T, ≥3)."""
+    return np.linalg.norm(path_k[..., :3] - path[:, None, :, :3], axis=-1).mean(-1).min(1)
+
+
+def final_error(path_k: np.ndarray, path: np.ndarray) -> np.ndarray:
+    """(N,) min over K of the distance at the last step (m): minFDE."""
+    return np.linalg.norm(path_k[..., -1, :3] - path[:, None, -1, :3], axis=-1).min(1)
+
+
+def orientation_error(path_k: np.ndarray, path: np.ndarray) -> np.ndarray:
+    """(N,) min over K of the mean absolute heading difference (rad); channels 3, 4 are cos, sin."""
+    a = np.arctan2(path_k[..., 4], path_k[..., 3])
+    b = np.arctan2(path[:, None, :, 4], path[:, None, :, 3])
+    return np.abs(np.angle(np.exp(1j * (a - b)))).mean(-1).min(1)
+
+
+def rotations_from_6d(x: np.ndarray) -> np.ndarray:
+    """(..., 6) two columns -> (..., 3, 3) by Gram-Schmidt."""
+    a, b = x[..., :3], x[..., 3:6]
+    c1 = a / np.maximum(np.linalg.norm(a, axis=-1, keepdims=True), 1e-9)
+    b = b - (c1 * b).sum(-1, keepdims=True) * c1
+    c2 = b / np.maximum(np.linalg.norm(b, axis=-1, keepdims=True), 1e-9)
+    return np.stack([c1, c2, np.cross(c1, c2)], -1)
+
+
+def body_error(body_k: np.ndarray, body: np.ndarray, kind: str) -> np.ndarray:
+    """(N,) min over K of the mean body error over frames and parts: bones (9 per bone: 6-D rotation,
+    translation) as the geodesic angle of each bone's rotation in its root frame (rad); joints (3 per
+    joint) as the joint position distance (m)."""
+    if kind == "bones":
+        n, k, t, d = body_k.shape
+        Rk = rotations_from_6d(body_k.reshape(n, k, t, d // 9, 9)[..., :6])
+        R = rotations_from_6d(body.reshape(n, 1, t, d // 9, 9)[..., :6])
+        cos = (np.einsum("...ij,...ij->...", Rk, R) - 1) / 2
+        return np.arccos(np.clip(cos, -1, 1)).mean((-1, -2)).min(1)
+    if kind == "joints":
+        n, k, t, d = body_k.shape
+        diff = (body_k - body[:, None]).reshape(n, k, t, d // 3, 3)
+        return np.linalg.norm(diff, axis=-1).mean((-1, -2)).min(1)
+    return np.full(len(body), np.nan)
+
+
+def sample_method(method, w: Windows, idx: np.ndarray, batches, k: int, generator: torch.Generator,
+                  control: str | None = None, batch: int = 64, **opts) -> dict:
+    """Samples of ``method`` (a BehaviorModel or a LocationPrior) for windows ``idx``, numpy.
+    ``control``: None, "goal" (the true goal is given) or "path" (the true path is given)."""
+    out = {"goal": [], "path": [], "body": []}
+    for chunk in np.array_split(idx, max(1, int(np.ceil(len(idx) / batch)))):
+        b = batches(chunk)
+        fix = {"goal": b["goal"]} if control == "goal" else {"path": b["path"]} if control == "path" else {}
+        if isinstance(method, LocationPrior):
+            s = method.sample(w, chunk, k, w.path.shape[1], generator, **fix)
+        else:
+            s = method.sample(b, k, generator, **fix, **opts)
+        for key in out:
+            out[key].append(s[key].numpy())
+    return {key: np.concatenate(v) for key, v in out.items()}
+
+
+def evaluate(method, w: Windows, batches, k: int = 16, trials: int = 12, max_windows: int | None = None,
+             control: str | None = None, seed: int = 0, **opts) -> dict:
+    """minADE of each metric: per trial the mean over windows; returned as mean and std over trials."""
+    idx = np.arange(len(w))
+    if max_windows is not None and len(idx) > max_windows:
+        idx = idx[np.linspace(0, len(idx) - 1, max_windows).round().astype(int)]
+    per_trial = {m: [] for m in METRICS}
+    for trial in range(trials):
+        gen = torch.Generator().manual_seed(seed + 1000 * trial)
+        s = sample_method(method, w, idx, batches, k, gen, control, **opts)
+        truth_path, truth_body = w.path[idx], w.body[idx]
+        per_trial["goal"].append(goal_error(s["goal"], w.goal[idx]).mean())
+        per_trial["path"].append(path_error(s["path"], truth_path).mean())
+        per_trial["orientation"].append(orientation_error(s["path"], truth_path).mean())
+        per_trial["body"].append(body_error(s["body"], truth_body, w.body_kind).mean())
+    return {m: {"mean": float(np.mean(v)), "std": float(np.std(v))} for m, v in per_trial.items()} | {
+        "windows": len(idx), "k": k, "trials": trials, "control": control}

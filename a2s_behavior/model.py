@@ -1,0 +1,199 @@
+"""The behaviour model: ego-centric codes (ω_s scene, ω_o observer, ω_p past) condition a goal
+denoiser, a path ControlUNet controlled by the goal and a body ControlUNet controlled by the path
+(goal → path → body). The same codes drive the learned baselines: ``one_stage`` (one denoiser over
+path and body; the goal is the path's end) and ``gaussian`` (the same hierarchy, each stage a
+Gaussian trained by NLL). Diffusion runs on normalised data (per-channel mean and std of training)."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import nn
+
+from a2s_behavior.config import BehaviorConfig
+from a2s_behavior.diffusion import Diffusion
+from a2s_behavior.nets import MLP, ControlUNet1D, GoalDenoiser, SceneEncoder
+
+
+class Normalizer(nn.Module):
+    """Per-channel mean and std (last axis), kept in the checkpoint."""
+
+    def __init__(self, mean: np.ndarray, std: np.ndarray):
+        super().__init__()
+        self.register_buffer("mean", torch.as_tensor(mean, dtype=torch.float32))
+        self.register_buffer("std", torch.as_tensor(np.maximum(std, 1e-3), dtype=torch.float32))
+
+    @classmethod
+    def of(cls, x: np.ndarray) -> Normalizer:
+        flat = x.reshape(-1, x.shape[-1])
+        return cls(flat.mean(0), flat.std(0))
+
+    def __call__(self, x):
+        return (x - self.mean) / self.std
+
+    def inverse(self, x):
+        return x * self.std + self.mean
+
+
+class Codes(nn.Module):
+    """ω = [ω_s, ω_o, ω_p], each part switchable (an ablation drops it); at least one dimension."""
+
+    def __init__(self, cfg: BehaviorConfig, past_dim: int, observer_dim: int, scene_channels: int):
+        super().__init__()
+        m, d = cfg.model, cfg.model.code_dim
+        self.scene = SceneEncoder(scene_channels, d) if m.use_scene else None
+        self.observer = MLP(observer_dim, d) if m.use_observer else None
+        self.past = MLP(past_dim, d) if m.use_past else None
+        self.dim = max(1, d * sum(x is not None for x in (self.scene, self.observer, self.past)))
+
+    def forward(self, batch: dict) -> torch.Tensor:
+        parts = []
+        if self.scene is not None:
+            parts.append(self.scene(batch["scene"]))
+        if self.observer is not None:
+            parts.append(self.observer(batch["observer"].flatten(1)))
+        if self.past is not None:
+            parts.append(self.past(batch["past"].flatten(1)))
+        if not parts:
+            return batch["past"].new_zeros(len(batch["past"]), 1)
+        return torch.cat(parts, -1)
+
+
+class BehaviorModel(nn.Module):
+    """Learned methods (``cfg.model.method`` hierarchical, one_stage or gaussian)."""
+
+    def __init__(self, cfg: BehaviorConfig, stats: dict):
+        super().__init__()
+        self.cfg, m, self.stats = cfg, cfg.model, stats
+        self.method = m.method
+        self.future, self.body_dim = int(stats["future"]), int(stats["body_dim"])
+        # body channels constant over the training data (a bone rigid to the root) are not modelled
+        self.register_buffer("body_keep", torch.as_tensor(np.nonzero(np.asarray(stats["body_std"]) > 1e-4)[0]))
+        self.norm = nn.ModuleDict({k: Normalizer(stats[f"{k}_mean"], stats[f"{k}_std"])
+                                   for k in ("goal", "path", "body", "past", "observer")})
+        self.codes = Codes(cfg, int(stats["past_size"]), int(stats["observer_size"]), int(stats["scene_channels"]))
+        c, F, D = self.codes.dim, self.future, len(self.body_keep)
+        unet = {"base": m.unet_base, "levels": m.unet_levels}
+        if self.method == "hierarchical":
+            self.goal_net = GoalDenoiser(3, c, hidden=m.goal_hidden)
+            self.path_net = ControlUNet1D(5, c, 3, **unet)
+            self.body_net = ControlUNet1D(D, c, 5, **unet) if D else None
+        elif self.method == "one_stage":
+            self.joint_net = ControlUNet1D(5 + D, c, None, **unet)
+        elif self.method == "gaussian":
+            h = m.goal_hidden
+            self.goal_net = MLP(c, 2 * 3, hidden=h)
+            self.path_net = MLP(c + 3, 2 * F * 5, hidden=h)
+            self.body_net = MLP(c + F * 5, 2 * F * D, hidden=h) if D else None
+        else:
+            raise ValueError(f"model.method {self.method!r} is not a learned model")
+        d = cfg.diffusion
+        self.diffusion = Diffusion(steps=d.steps, schedule=d.schedule)
+
+    # ------------------------------------------------------------------ inputs
+
+    def prepare(self, batch: dict) -> dict:
+        """Normalise a batch of windows (tensors from ``Batches``)."""
+        out = dict(batch)
+        out["past"] = self.norm["past"](batch["past"])
+        obs = batch["observer"]
+        out["observer"] = torch.cat([self.norm["observer"](obs[..., :3]) * obs[..., 3:], obs[..., 3:]], -1)
+        for k in ("goal", "path", "body"):
+            if k in batch:
+                out[k] = self.norm[k](batch[k])
+        if "body" in out:
+            out["body"] = out["body"][..., self.body_keep]
+        return out
+
+    # ------------------------------------------------------------------ training
+
+    def loss(self, batch: dict) -> dict:
+        b = self.prepare(batch)
+        cond = self.codes(b)
+        drop = self.cfg.diffusion.cond_drop
+        if self.method == "hierarchical":
+            goal_ctl = b["goal"][:, None].expand(-1, self.future, -1)
+            out = {"goal": self.diffusion.loss(self.goal_net, b["goal"], drop_prob=drop, cond=cond),
+                   "path": self.diffusion.loss(self.path_net, b["path"], drop_prob=drop, cond=cond, control=goal_ctl)}
+            if self.body_net is not None:
+                out["body"] = self.diffusion.loss(self.body_net, b["body"], drop_prob=drop, cond=cond, control=b["path"])
+            return out
+        if self.method == "one_stage":
+            x0 = torch.cat([b["path"], b["body"]], -1)
+            return {"joint": self.diffusion.loss(self.joint_net, x0, drop_prob=drop, cond=cond, control=None)}
+        out = {"goal": _nll(self.goal_net(cond), b["goal"]),
+               "path": _nll(self.path_net(torch.cat([cond, b["goal"]], -1)), b["path"].flatten(1))}
+        if self.body_net is not None:
+            out["body"] = _nll(self.body_net(torch.cat([cond, b["path"].flatten(1)], -1)), b["body"].flatten(1))
+        return out
+
+    # ------------------------------------------------------------------ sampling
+
+    @torch.no_grad()
+    def sample(self, batch: dict, k: int, generator: torch.Generator | None = None, goal=None, path=None,
+               sampler: str | None = None, guidance: float | None = None, ddim_steps: int | None = None) -> dict:
+        """K behaviours per window: goal (B, K, 3), path (B, K, F, 5), body (B, K, F, D), in the window's
+        frame. ``goal`` (B, 3) or ``path`` (B, F, 5) fix that stage and sample the rest."""
+        d = self.cfg.diffusion
+        opts = {"method": sampler or d.sampler, "guidance": d.guidance if guidance is None else guidance,
+                    "ddim_steps": ddim_steps or d.ddim_steps, "generator": generator, "clip": d.clip_x0}
+        b = self.prepare(batch)
+        B, F, D = len(b["past"]), self.future, len(self.body_keep)
+        cond = self.codes(b).repeat_interleave(k, 0)
+        rep = lambda x: x.repeat_interleave(k, 0)
+        n_goal = rep(self.norm["goal"](goal)) if goal is not None else None
+        n_path = rep(self.norm["path"](path)) if path is not None else None
+        if self.method == "one_stage":
+            x = self.diffusion.sample(self.joint_net, (B * k, F, 5 + D), cond=cond, control=None, **opts)
+            n_path, n_body = x[..., :5], x[..., 5:]
+            g = self.norm["path"].inverse(n_path)[:, -1, :3]
+            n_goal = self.norm["goal"](g)
+        elif self.method == "hierarchical":
+            if n_path is None and n_goal is None:
+                n_goal = self.diffusion.sample(self.goal_net, (B * k, 3), cond=cond, **opts)
+            if n_path is None:
+                ctl = n_goal[:, None].expand(-1, F, -1)
+                n_path = self.diffusion.sample(self.path_net, (B * k, F, 5), cond=cond, control=ctl, **opts)
+            n_body = (self.diffusion.sample(self.body_net, (B * k, F, D), cond=cond, control=n_path, **opts)
+                      if self.body_net is not None else n_path.new_zeros(B * k, F, 0))
+        else:  # gaussian
+            gen = generator
+            if n_path is None and n_goal is None:
+                n_goal = _draw(self.goal_net(cond), gen)
+            if n_path is None:
+                n_path = _draw(self.path_net(torch.cat([cond, n_goal], -1)), gen).view(B * k, F, 5)
+            n_body = (_draw(self.body_net(torch.cat([cond, n_path.flatten(1)], -1)), gen).view(B * k, F, D)
+                      if self.body_net is not None else n_path.new_zeros(B * k, F, 0))
+        p = self.norm["path"].inverse(n_path)
+        g = goal.repeat_interleave(k, 0) if goal is not None else (
+            self.norm["goal"].inverse(n_goal) if n_goal is not None and path is None else p[:, -1, :3])
+        full = n_body.new_zeros(B * k, F, self.body_dim)
+        full[..., self.body_keep] = n_body
+        body = self.norm["body"].inverse(full)
+        return {"goal": g.view(B, k, 3), "path": p.view(B, k, F, 5), "body": body.view(B, k, F, self.body_dim)}
+
+
+def _nll(out: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    """Gaussian negative log-likelihood of ``x`` under (mean, log variance) = ``out`` split in halves."""
+    mean, logvar = out.chunk(2, -1)
+    logvar = logvar.clamp(-8, 6)
+    return 0.5 * (logvar + (x - mean) ** 2 / logvar.exp()).mean()
+
+
+def _draw(out: torch.Tensor, generator) -> torch.Tensor:
+    mean, logvar = out.chunk(2, -1)
+    noise = torch.randn(mean.shape, generator=generator)
+    return mean + (0.5 * logvar.clamp(-8, 6)).exp() * noise
+
+
+def window_stats(w, cfg: BehaviorConfig, scene_channels: int) -> dict:
+    """What the model needs to know of its data: sizes and normalisation (kept in the checkpoint)."""
+    obs = w.observer[..., :3][w.observer[..., 3] > 0]
+    obs = obs if len(obs) else np.zeros((1, 3), np.float32)
+    stats = {"future": w.path.shape[1], "body_dim": w.body.shape[-1], "past_size": w.past[0].size,
+             "observer_size": w.observer[0].size, "scene_channels": scene_channels,
+             "observer_mean": np.zeros(3), "observer_std": np.full(3, obs.std() + 1e-3)}
+    for key, x in (("goal", w.goal), ("path", w.path), ("body", w.body), ("past", w.past)):
+        flat = x.reshape(-1, x.shape[-1]) if x.shape[-1] else np.zeros((1, 0))
+        stats[f"{key}_mean"], stats[f"{key}_std"] = flat.mean(0), flat.std(0)
+    return stats

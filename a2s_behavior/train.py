@@ -1,0 +1,131 @@
+"""Training: batches of encoded windows, Adam with a cosine schedule, checkpoints that resume and
+that load for sampling without the training data (config, normalisation and weights in one file)."""
+
+from __future__ import annotations
+
+import io
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+import yaml
+
+from a2s_behavior.baselines import LocationPrior
+from a2s_behavior.config import BehaviorConfig
+from a2s_behavior.encode import Windows, WindowSpec, crop_scenes
+from a2s_behavior.model import BehaviorModel, window_stats
+from a2s_slam.config import config_hash, dump
+from a2s_slam.errors import A2SError
+from a2s_slam.log import log, progress
+
+CHECKPOINT = "checkpoint.pt"
+
+
+class Batches:
+    """Tensors of windows ``idx``; the scene crops are computed once and kept as uint8 when they fit."""
+
+    def __init__(self, w: Windows, spec: WindowSpec, use_scene: bool, cache_limit_bytes: float = 1.5e9):
+        self.w, self.spec, self.use_scene = w, spec, use_scene
+        self.channels = next((s.channels().shape[0] for s in w.scenes if s is not None), 1)
+        self.cache = None
+        size = len(w) * self.channels * int(np.prod(spec.crop_cells))
+        if use_scene and size <= cache_limit_bytes and any(s is not None for s in w.scenes):
+            self.cache = torch.empty((len(w), self.channels, *spec.crop_cells), dtype=torch.uint8)
+            chunks = np.array_split(np.arange(len(w)), max(1, len(w) // 256))
+            with progress() as bar:
+                task = bar.add_task("scene crops", total=len(w))
+                for idx in chunks:
+                    crop = crop_scenes(self.w, idx, spec, self.channels)
+                    self.cache[torch.from_numpy(idx)] = (crop.clamp(0, 1) * 255).round().to(torch.uint8)
+                    bar.advance(task, len(idx))
+
+    def __call__(self, idx) -> dict:
+        idx = np.asarray(idx)
+        w = self.w
+        out = {k: torch.from_numpy(getattr(w, k)[idx]) for k in ("past", "path", "body", "observer")}
+        out["goal"] = out["path"][:, -1, :3].clone()
+        if self.use_scene:
+            out["scene"] = (self.cache[torch.from_numpy(idx)].float() / 255 if self.cache is not None
+                            else crop_scenes(w, idx, self.spec, self.channels))
+        return out
+
+
+def train(cfg: BehaviorConfig, windows: Windows, out_dir: str | Path, resume: bool = True):
+    """Train ``cfg.model.method`` on ``windows``; writes ``out_dir/config.yaml`` and the checkpoint
+    (every ``train.checkpoint_every`` steps and at the end). A checkpoint of the same config resumes."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "config.yaml").write_text(dump(cfg))
+    spec = cfg.data.spec(ego=cfg.model.frame == "ego")
+    if cfg.model.method == "location_prior":
+        prior = LocationPrior.fit(windows)
+        _save(out_dir / CHECKPOINT, {"config": cfg.model_dump(mode="json"), "prior": prior.state(), "step": 0})
+        return prior
+    torch.manual_seed(cfg.train.seed)
+    batches = Batches(windows, spec, cfg.model.use_scene)
+    model = BehaviorModel(cfg, window_stats(windows, cfg, batches.channels))
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.train.lr, weight_decay=1e-4)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.train.lr, total_steps=cfg.train.steps,
+                                                pct_start=0.05, anneal_strategy="cos")
+    step, path = 0, out_dir / CHECKPOINT
+    if resume and path.exists():
+        ck = torch.load(path, weights_only=False)
+        if ck.get("config_hash") == config_hash(cfg) and "optimizer" in ck:
+            model.load_state_dict(ck["state"])
+            opt.load_state_dict(ck["optimizer"])
+            sched.load_state_dict(ck["scheduler"])
+            step = ck["step"]
+            log.info(f"resuming {path} at step {step} of {cfg.train.steps}")
+        else:
+            log.info(f"{path} was trained with another config: starting again")
+    rng = np.random.default_rng(cfg.train.seed + step)
+    model.train()
+    with progress() as bar:
+        task = bar.add_task(f"train {cfg.model.method}", total=cfg.train.steps, completed=step)
+        while step < cfg.train.steps:
+            losses = model.loss(batches(rng.choice(len(windows), cfg.train.batch)))
+            total = sum(losses.values())
+            opt.zero_grad(set_to_none=True)
+            total.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+            opt.step()
+            sched.step()
+            step += 1
+            bar.update(task, completed=step,
+                       description=f"train {cfg.model.method} " + " ".join(f"{k} {v.item():.3f}" for k, v in losses.items()))
+            if step % cfg.train.checkpoint_every == 0 or step == cfg.train.steps:
+                _save(path, {"config": cfg.model_dump(mode="json"), "config_hash": config_hash(cfg), "step": step,
+                             "stats": model.stats, "state": model.state_dict(), "optimizer": opt.state_dict(),
+                             "scheduler": sched.state_dict()})
+    model.eval()
+    return model
+
+
+def load(path: str | Path):
+    """A trained model (or location prior) from its checkpoint, ready to sample; no data needed."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / CHECKPOINT
+    if not path.exists():
+        raise A2SError(f"{path}: no checkpoint; train one with 'a2s-behavior train --out {path.parent}'")
+    ck = torch.load(path, weights_only=False)
+    cfg = BehaviorConfig.model_validate(ck["config"])
+    if "prior" in ck:
+        return LocationPrior.from_state(ck["prior"])
+    model = BehaviorModel(cfg, ck["stats"])
+    model.load_state_dict(ck["state"])
+    model.eval()
+    return model
+
+
+def _save(path: Path, obj: dict):
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    tmp = path.with_name(f".tmp_{path.name}")
+    tmp.write_bytes(buf.getvalue())
+    os.replace(tmp, path)
+
+
+def config_of(path: str | Path) -> BehaviorConfig:
+    return BehaviorConfig.model_validate(yaml.safe_load(Path(path).read_text()))

@@ -1,0 +1,161 @@
+"""Behaviour benchmarks: the evaluation table on the synthetic world, ETH/UCY leave-one-out, the dog's
+body given its path, and sampling speed. Each trains (or reuses, under bench/work/behavior-*) its
+models with the named config and writes bench/results/behavior_<part>[-TAG].json.
+
+    python bench/bench_behavior.py synthetic [--methods ours,gaussian,...] [--set KEY=VALUE ...] [--tag T]
+    python bench/bench_behavior.py eth-ucy [--scenes eth,hotel,univ,zara1,zara2] [--set ...]
+    python bench/bench_behavior.py dog [--methods ours,gaussian,one_stage] [--set ...]
+    python bench/bench_behavior.py speed [--checkpoint bench/work/behavior-synthetic/ours]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+os.chdir(ROOT)
+from a2s_behavior import datasets
+from a2s_behavior.cli import fit, table, test_windows
+from a2s_behavior.config import BehaviorConfig, variant
+from a2s_behavior.evaluate import evaluate, final_error, path_error, sample_method
+from a2s_behavior.train import Batches, load
+from a2s_slam.config import load_config
+from a2s_slam.log import setup_logging
+
+RESULTS = ROOT / "bench" / "results"
+WORK = ROOT / "bench" / "work"
+# Published ETH/UCY best-of-20 ADE/FDE (m), averaged over the five scenes, as tabulated in the LED
+# paper (Mao et al., CVPR 2023, Table 1) and, for MoFlow, its own paper (Fu et al., CVPR 2025).
+PUBLISHED = {"Social-GAN": (0.61, 1.21), "Trajectron++": (0.30, 0.51), "MID": (0.21, 0.38), "LED": (0.21, 0.33),
+             "MoFlow": (0.20, 0.32)}
+
+
+def machine() -> dict:
+    return {"cpu": platform.processor() or platform.machine(), "threads": torch.get_num_threads(),
+            "torch": torch.__version__, "date": time.strftime("%Y-%m-%d %H:%M")}
+
+
+def run_table(cfg: BehaviorConfig, methods: list[str], work: Path, control: bool = True) -> dict:
+    train, test = datasets.load_split(cfg.data)
+    rows = {}
+    for name in methods:
+        c = variant(cfg, name)
+        t0 = time.time()
+        model = fit(c, work / name, train)
+        t_train = time.time() - t0
+        w = test_windows(c, test)
+        b = Batches(w, c.data.spec(ego=c.model.frame == "ego"), c.model.use_scene)
+        e = c.eval
+        t0 = time.time()
+        opts = {"sampler": e.sampler} if c.model.method not in ("location_prior", "gaussian") else {}
+        row = {"free": evaluate(model, w, b, e.k, e.trials, e.max_windows, **opts)}
+        if control and c.model.method != "one_stage":
+            row["path_given_goal"] = evaluate(model, w, b, e.k, e.trials, e.max_windows, control="goal", **opts)
+            row["body_given_path"] = evaluate(model, w, b, e.k, e.trials, e.max_windows, control="path", **opts)
+        row["train_s"], row["eval_s"] = t_train, time.time() - t0
+        row["train_windows"] = int(sum(max(0, (len(m) - c.data.past - c.data.future) // c.data.stride + 1)
+                                       for m in train if len(m) >= c.data.past + c.data.future))
+        rows[name] = row
+        print(f"{name}: train {t_train:.0f} s, " + ", ".join(f"{k} {row['free'][k]['mean']:.3f}"
+                                                            for k in ("goal", "path", "orientation", "body")), flush=True)
+    return rows
+
+
+def table_part(args, cfg):
+    """The evaluation table (synthetic world; dog: body given path against Gaussian and 1-stage)."""
+    rows = run_table(cfg, args.methods.split(","), WORK / f"behavior-{args.part}")
+    print(table(rows))
+    return {"config": cfg.model_dump(mode="json"), "methods": rows}
+
+
+def eth_ucy(args, cfg):
+    out = {"config": cfg.model_dump(mode="json"), "scenes": {}, "published_average": PUBLISHED}
+    for scene in args.scenes.split(","):
+        c = BehaviorConfig.model_validate({**cfg.model_dump(), "data": {**cfg.data.model_dump(), "scene": scene}})
+        train, test = datasets.load_split(c.data)
+        t0 = time.time()
+        model = fit(c, WORK / "behavior-eth-ucy" / scene, train)
+        t_train = time.time() - t0
+        w = test_windows(c, test)
+        b = Batches(w, c.data.spec(), False)
+        ade, fde = [], []
+        for trial in range(c.eval.trials):
+            s = sample_method(model, w, np.arange(len(w)), b, c.eval.k, torch.Generator().manual_seed(1000 * trial),
+                              sampler=c.eval.sampler)
+            ade.append(path_error(s["path"], w.path).mean())
+            fde.append(final_error(s["path"], w.path).mean())
+        out["scenes"][scene] = {"windows": len(w), "ade": float(np.mean(ade)), "ade_std": float(np.std(ade)),
+                                "fde": float(np.mean(fde)), "fde_std": float(np.std(fde)), "train_s": t_train}
+        print(f"{scene}: {len(w)} windows, ADE {np.mean(ade):.3f} FDE {np.mean(fde):.3f} (train {t_train:.0f} s)",
+              flush=True)
+    sc = out["scenes"].values()
+    out["average"] = {"ade": float(np.mean([s["ade"] for s in sc])), "fde": float(np.mean([s["fde"] for s in sc]))}
+    print(f"average: ADE {out['average']['ade']:.3f} FDE {out['average']['fde']:.3f}")
+    return out
+
+
+def speed(args, cfg):
+    """ms to sample K = 16 goals + paths + bodies (5.6 s at 10 fps) for one window."""
+    model = load(args.checkpoint)
+    c = model.cfg
+    _, test = datasets.load_split(c.data)
+    w = test_windows(c, test[:1])
+    b = Batches(w, c.data.spec(), c.model.use_scene)(np.arange(1))
+    out = {"checkpoint": str(args.checkpoint), "k": 16, "repeats": args.repeats}
+    for name, opts in (("ddpm_50", {"sampler": "ddpm"}), ("ddim_10", {"sampler": "ddim", "ddim_steps": 10}),
+                       ("ddim_5", {"sampler": "ddim", "ddim_steps": 5})):
+        model.sample(b, 16, torch.Generator().manual_seed(0), **opts)  # warm up
+        times = []
+        for r in range(args.repeats):
+            t0 = time.perf_counter()
+            model.sample(b, 16, torch.Generator().manual_seed(r), **opts)
+            times.append(1000 * (time.perf_counter() - t0))
+        out[name] = {"median_ms": float(np.median(times)), "min_ms": float(np.min(times))}
+        print(f"{name}: median {np.median(times):.0f} ms (min {np.min(times):.0f})", flush=True)
+    return out
+
+
+def _tag(args) -> str:
+    return f"-{args.tag}" if args.tag else ""
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("part", choices=["synthetic", "eth-ucy", "dog", "speed"])
+    p.add_argument("--methods", default="ours,location_prior,gaussian,one_stage,no_observer,no_scene,world_frame")
+    p.add_argument("--scenes", default="eth,hotel,univ,zara1,zara2")
+    p.add_argument("--checkpoint", type=Path, default=WORK / "behavior-synthetic" / "ours")
+    p.add_argument("--repeats", type=int, default=10)
+    p.add_argument("--set", action="append", default=[], dest="overrides")
+    p.add_argument("--tag", default="")
+    p.add_argument("--threads", type=int, default=2, help="torch threads (1 runs small models as fast, and two "
+                   "benchmarks side by side without oversubscribing 2 cores)")
+    args = p.parse_args()
+    setup_logging()
+    torch.set_num_threads(args.threads)
+    config = {"synthetic": "behavior.yaml", "eth-ucy": "behavior-eth-ucy.yaml", "dog": "behavior-dog.yaml",
+              "speed": "behavior.yaml"}[args.part]
+    cfg = load_config(BehaviorConfig, ROOT / "configs" / config, args.overrides)
+    if args.part == "dog" and args.methods == p.get_default("methods"):
+        args.methods = "ours,gaussian,one_stage"
+    t0 = time.time()
+    result = {"synthetic": table_part, "eth-ucy": eth_ucy, "dog": table_part, "speed": speed}[args.part](args, cfg)
+    result.update(machine=machine(), wall_s=time.time() - t0, command=" ".join(sys.argv))
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    path = RESULTS / f"behavior_{args.part}{_tag(args)}.json"
+    path.write_text(json.dumps(result, indent=1))
+    print(f"-> {path}")
+
+
+if __name__ == "__main__":
+    main()

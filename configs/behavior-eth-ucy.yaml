@@ -1,0 +1,23 @@
+# a2s-behavior on ETH/UCY (standard protocol: 8 observed and 12 predicted steps at 2.5 Hz, leave one
+# scene out, best of 20); see docs/behavior.md. Keys not listed keep configs/behavior.yaml's defaults.
+data:
+  dataset: eth-ucy
+  fps: 2.5
+  past: 8
+  future: 12
+  stride: 1
+  max_observers: 8
+  scene: eth
+model:
+  use_scene: false  # ETH/UCY has no scene grid
+train:
+  steps: 3000
+  batch: 128
+eval:
+  sampler: ddim
+  k: 20
+  trials: 3
+  max_windows: 100000  # every standard test window
+diffusion:
+  sampler: ddim  # 10 deterministic steps: the 24k univ windows × 20 samples stay minutes, not hours
+  ddim_steps: 10

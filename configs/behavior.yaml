@@ -1,0 +1,52 @@
+# a2s-behavior (a2s_behavior.config.BehaviorConfig): every key with its default; see docs/behavior.md
+data:
+  dataset: synthetic
+  fps: 10.0
+  past: 8
+  future: 56
+  stride: 2
+  max_observers: 1
+  crop_cells:
+  - 32
+  - 32
+  - 8
+  crop_voxel: 0.2
+  root: null
+  scene: eth
+  videos: 40
+  frames: 600
+  days: 10
+  world_seed: 1
+  test_videos: 8
+  test_fraction: 0.25
+  train_files: []
+  test_files: []
+model:
+  method: hierarchical
+  use_observer: true
+  use_scene: true
+  use_past: true
+  frame: ego
+  code_dim: 64
+  goal_hidden: 128
+  unet_base: 32
+  unet_levels: 2
+diffusion:
+  steps: 50
+  schedule: cosine
+  cond_drop: 0.1
+  guidance: 1.0
+  sampler: ddpm
+  ddim_steps: 10
+  clip_x0: 5.0
+train:
+  steps: 2000
+  batch: 64
+  lr: 0.001
+  seed: 0
+  checkpoint_every: 500
+eval:
+  k: 16
+  trials: 12
+  max_windows: 200
+  sampler: ddim

@@ -1,0 +1,61 @@
+"""a2s-behavior end to end on motion files: train, eval (a table), sample (world frame), and the
+errors a user sees for bad input."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from a2s_behavior.adapters.synthetic import simulate_world
+from a2s_behavior.cli import main
+from a2s_behavior.data import save_motion
+
+TINY = ["--set", "data.past=4", "--set", "data.future=12", "--set", "data.crop_cells=[8,8,4]",
+        "--set", "model.code_dim=8", "--set", "model.goal_hidden=32", "--set", "model.unet_base=8",
+        "--set", "diffusion.steps=10", "--set", "train.steps=3", "--set", "train.batch=4",
+        "--set", "eval.trials=2", "--set", "eval.k=2", "--set", "eval.max_windows=3"]
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    d = tmp_path_factory.mktemp("motions")
+    ms = simulate_world(2, 40, seed=2, days=1)
+    return [str(save_motion(m, d / f"{m.name}.npz")) for m in ms]
+
+
+def run(argv):
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    return e.value.code
+
+
+def data_args(files):
+    return ["--set", "data.dataset=motion", "--set", f"data.train_files=[{files[0]}]",
+            "--set", f"data.test_files=[{files[1]}]"]
+
+
+def test_train_sample_eval(tmp_path, files):
+    assert run(["train", "--out", str(tmp_path / "m"), *data_args(files), *TINY]) == 0
+    assert (tmp_path / "m" / "checkpoint.pt").exists() and "dataset: motion" in (tmp_path / "m" / "config.yaml").read_text()
+    out = tmp_path / "s.npz"
+    assert run(["sample", "--checkpoint", str(tmp_path / "m"), "--motion", files[1], "--frame", "30",
+                "--k", "3", "--goal", "2.0", "2.5", "0.2", "--out", str(out)]) == 0
+    s = np.load(out)
+    assert s["path"].shape == (3, 12, 3) and s["body"].shape == (3, 12, 225)
+    assert np.allclose(s["goal"], [2.0, 2.5, 0.2], atol=1e-5)  # the fixed goal, back in the world frame
+    assert run(["eval", "--out", str(tmp_path / "e"), "--methods", "ours,location_prior", *data_args(files), *TINY]) == 0
+    res = json.loads((tmp_path / "e" / "eval.json").read_text())["methods"]
+    assert set(res) == {"ours", "location_prior"} and res["ours"]["free"]["trials"] == 2
+
+
+def test_bad_input_is_one_clear_error(tmp_path, files, capsys):
+    assert run(["train", "--out", str(tmp_path), "--set", "model.colour=red"]) == 2
+    assert "unknown key 'model.colour'" in capsys.readouterr().err
+    assert run(["train", "--out", str(tmp_path), *data_args(files), "--set", "data.fps=5"]) == 2
+    err = capsys.readouterr().err
+    assert files[0] in err.replace("\n", "") and "does not match the config's 5 Hz" in err
+    assert run(["sample", "--checkpoint", str(tmp_path / "none"), "--motion", files[0], "--frame", "3",
+                "--out", str(tmp_path / "x.npz")]) == 2
+    assert "no checkpoint" in capsys.readouterr().err

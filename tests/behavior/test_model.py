@@ -1,0 +1,90 @@
+"""The behaviour model end to end on a handful of synthetic windows: it overfits them, a fixed goal
+steers the path, guidance 0 is the unconditional model, checkpoints resume and load without data."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from a2s_behavior.adapters.synthetic import simulate_world
+from a2s_behavior.baselines import LocationPrior
+from a2s_behavior.config import BehaviorConfig, variant
+from a2s_behavior.encode import make_windows
+from a2s_behavior.evaluate import evaluate
+from a2s_behavior.train import Batches, load, train
+
+TINY = {"data": {"past": 4, "future": 12, "crop_cells": [16, 16, 4], "crop_voxel": 0.2},
+        "model": {"code_dim": 16, "goal_hidden": 64, "unet_base": 16},
+        "diffusion": {"steps": 20, "cond_drop": 0.0},
+        "train": {"steps": 400, "batch": 8, "lr": 3e-3, "checkpoint_every": 200}}
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    torch.set_num_threads(2)
+    cfg = BehaviorConfig.model_validate(TINY)
+    motions = simulate_world(2, 80, seed=5, days=1)
+    w = make_windows(motions, cfg.data.spec())
+    w = w.take(np.linspace(0, len(w) - 1, 4).round().astype(int))  # four windows, far apart
+    out = tmp_path_factory.mktemp("tiny")
+    model = train(cfg, w, out)
+    return cfg, w, model, out
+
+
+def test_overfits_a_handful_of_windows(setup):
+    cfg, w, model, _ = setup
+    b = Batches(w, cfg.data.spec(), True)
+    r = evaluate(model, w, b, k=4, trials=1)
+    spread = np.linalg.norm(w.goal - w.goal.mean(0), axis=1).mean()  # what a constant prediction would miss
+    assert spread > 0.3
+    assert r["goal"]["mean"] < 0.25 * spread and r["path"]["mean"] < 0.25 * spread
+    mean_body = evaluate(LocationPrior.fit(w), w, b, k=4, trials=1)["body"]["mean"]  # the training mean body
+    assert r["body"]["mean"] < 0.6 * mean_body
+
+
+def test_fixed_goal_steers_the_path(setup):
+    cfg, w, model, _ = setup
+    b = Batches(w, cfg.data.spec(), True)(np.arange(4))
+    goal = b["goal"][[1, 2, 3, 0]]  # each window gets another window's goal
+    s = model.sample(b, 4, torch.Generator().manual_seed(0), goal=goal)
+    end = s["path"][:, :, -1, :3]
+    assert torch.allclose(s["goal"], goal[:, None].expand(-1, 4, -1))
+    to_given = (end - goal[:, None]).norm(dim=-1).mean()
+    to_own = (end - b["goal"][:, None]).norm(dim=-1).mean()
+    assert to_given < 0.5 * to_own
+
+
+def test_guidance_zero_is_the_unconditional_model(setup):
+    cfg, w, model, _ = setup
+    b = Batches(w, cfg.data.spec(), True)(np.arange(4))
+    g0 = model.sample(b, 2, torch.Generator().manual_seed(1), guidance=0.0)
+    b_other = dict(b, past=b["past"].flip(0), observer=b["observer"].flip(0), scene=b["scene"].flip(0))
+    g0_other = model.sample(b_other, 2, torch.Generator().manual_seed(1), guidance=0.0)
+    assert torch.allclose(g0["goal"], g0_other["goal"])  # the condition is ignored entirely
+    g1 = model.sample(b, 2, torch.Generator().manual_seed(1), guidance=1.0)
+    assert not torch.allclose(g0["goal"], g1["goal"])
+
+
+def test_checkpoint_loads_without_data_and_resumes(setup, tmp_path):
+    cfg, w, model, out = setup
+    again = load(out)
+    b = Batches(w, cfg.data.spec(), True)(np.arange(2))
+    a = model.sample(b, 2, torch.Generator().manual_seed(2))
+    c = again.sample(b, 2, torch.Generator().manual_seed(2))
+    assert torch.allclose(a["path"], c["path"])
+    longer = BehaviorConfig.model_validate({**TINY, "train": {**TINY["train"], "steps": 401}})
+    assert (out / "config.yaml").exists()
+    train(longer, w, out)  # another config: starts again rather than mixing
+    assert torch.load(out / "checkpoint.pt", weights_only=False)["step"] == 401
+
+
+@pytest.mark.parametrize("name", ["gaussian", "one_stage", "location_prior", "no_scene", "world_frame"])
+def test_every_table_row_trains_and_samples(setup, tmp_path, name):
+    _cfg, w, _, _ = setup
+    c = variant(BehaviorConfig.model_validate({**TINY, "train": {**TINY["train"], "steps": 5}}), name)
+    m = train(c, w, tmp_path)
+    spec = c.data.spec(ego=c.model.frame == "ego")
+    r = evaluate(m, w, Batches(w, spec, c.model.use_scene), k=2, trials=2)
+    assert all(np.isfinite(r[k]["mean"]) for k in ("goal", "path", "orientation", "body"))
+    assert r["goal"]["std"] >= 0
