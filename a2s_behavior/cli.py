@@ -13,7 +13,7 @@ from a2s_behavior import datasets
 from a2s_behavior.config import VARIANTS, BehaviorConfig, variant
 from a2s_behavior.data import heading_of, load_motion
 from a2s_behavior.encode import Windows, from_frame, make_windows, to_frame, window_at
-from a2s_behavior.evaluate import METRICS, evaluate, sample_method
+from a2s_behavior.evaluate import METRICS, evaluate_row, sample_method
 from a2s_behavior.train import CHECKPOINT, Batches, load, train
 from a2s_slam.cli import add_config_args, run_command
 from a2s_slam.config import load_config
@@ -25,15 +25,16 @@ def windows_of(cfg: BehaviorConfig, motions, stride: int | None = None) -> Windo
     spec = cfg.data.spec(ego=cfg.model.frame == "ego")
     if stride is not None:
         spec = type(spec)(**{**spec.__dict__, "stride": stride})
-    usable = datasets.usable(motions, spec.frames)
-    if not usable:
-        raise A2SError(f"no motion of the {cfg.data.dataset} dataset is as long as one window ({spec.frames} frames)")
-    return make_windows(usable, spec, cfg.data.max_observers)
+    if cfg.data.dataset in datasets.SKIP_SHORT:
+        motions = datasets.usable(motions, spec.frames)
+        if not motions:
+            raise A2SError(f"no track of the {cfg.data.dataset} dataset is as long as one window ({spec.frames} frames)")
+    return make_windows(motions, spec, cfg.data.max_observers)
 
 
 def test_windows(cfg: BehaviorConfig, test) -> Windows:
     """Every test window (stride 1); ETH/UCY: exactly the standard protocol's windows."""
-    usable = datasets.usable(test, cfg.data.past + cfg.data.future)
+    usable = datasets.usable(test, cfg.data.past + cfg.data.future) if cfg.data.dataset in datasets.SKIP_SHORT else test
     w = windows_of(cfg, usable, stride=1)
     if cfg.data.dataset == "eth-ucy":
         keep = datasets.eth_ucy_test_keys(cfg.data)
@@ -118,11 +119,7 @@ def eval_cmd(args):
         model = fit(c, args.out / name, train_motions)
         w = test_windows(c, test_motions)
         b = Batches(w, c.data.spec(ego=c.model.frame == "ego"), c.model.use_scene)
-        e = c.eval
-        row = {"free": evaluate(model, w, b, e.k, e.trials, e.max_windows)}
-        if not args.no_control and c.model.method != "one_stage":
-            row["path_given_goal"] = evaluate(model, w, b, e.k, e.trials, e.max_windows, control="goal")
-            row["body_given_path"] = evaluate(model, w, b, e.k, e.trials, e.max_windows, control="path")
+        row = evaluate_row(model, c, w, b, control=not args.no_control)
         results["methods"][name] = row
         args.out.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(results, indent=1))
@@ -202,7 +199,7 @@ def predict_cmd(args):
     future = from_frame(T, w.path[..., :3].astype(np.float64))[..., :2]
     args.out.parent.mkdir(parents=True, exist_ok=True)
     np.savez(args.out, frame_id=np.array([k_[2] for k_ in keys]), agent_id=np.array([k_[1] for k_ in keys]),
-             file=np.array([k_[0] for k_ in keys]), past=past, future=future,
+             source_file=np.array([k_[0] for k_ in keys]), past=past, future=future,
              samples=samples.reshape(n, k, F, 3)[..., :2])
     ade = np.linalg.norm(samples.reshape(n, k, F, 3)[..., :2] - future[:, None], axis=-1)
     out.print(f"{args.scene}: {n} windows, best-of-{k} ADE {ade.mean(-1).min(1).mean():.3f} m, "

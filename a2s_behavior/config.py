@@ -52,7 +52,10 @@ class DiffusionConfig(StrictModel):
     schedule: Literal["cosine", "linear"] = "cosine"
     cond_drop: float = Field(0.1, ge=0, lt=1, description="condition dropout for classifier-free guidance")
     guidance: float = Field(1.0, ge=0, description="classifier-free guidance scale (1: conditional, 0: unconditional)")
-    sampler: Literal["ddpm", "ddim"] = "ddpm"
+    sampler: Literal["ddpm", "ddim"] = Field("ddpm", description="sampler of the path and body stages (and the "
+                                             "1-stage model); eval.sampler overrides it for the evaluation")
+    goal_sampler: Literal["ddpm", "ddim"] = Field("ddpm", description="sampler of the goal stage (an MLP: all "
+                                                  "50 steps cost a few ms)")
     ddim_steps: int = Field(10, ge=1)
     clip_x0: float | None = Field(5.0, gt=0, description="bound of the predicted x0 while sampling, in standard "
                                   "deviations of the training data (null: unbounded)")

@@ -44,8 +44,11 @@ def load_split(d: DataConfig) -> tuple[list[Motion], list[Motion]]:
     return [load_motion(f) for f in d.train_files], [load_motion(f) for f in d.test_files]
 
 
+SKIP_SHORT = ("eth-ucy", "dog")  # datasets whose tracks shorter than a window are skipped, not refused
+
+
 def usable(motions: list[Motion], frames: int) -> list[Motion]:
-    """The motions long enough for one window (short tracks are common in ETH/UCY and are skipped)."""
+    """The motions long enough for one window (short tracks are common in ETH/UCY and the dog clips)."""
     return [m for m in motions if len(m) >= frames]
 
 

@@ -72,8 +72,8 @@ def sample_method(method, w: Windows, idx: np.ndarray, batches, k: int, generato
             s = method.sample(w, chunk, k, w.path.shape[1], generator, **fix)
         else:
             s = method.sample(b, k, generator, **fix, **opts)
-        for key in out:
-            out[key].append(s[key].numpy())
+        for key, parts in out.items():
+            parts.append(s[key].numpy())
     return {key: np.concatenate(v) for key, v in out.items()}
 
 
@@ -94,3 +94,15 @@ def evaluate(method, w: Windows, batches, k: int = 16, trials: int = 12, max_win
         per_trial["body"].append(body_error(s["body"], truth_body, w.body_kind).mean())
     return {m: {"mean": float(np.mean(v)), "std": float(np.std(v))} for m, v in per_trial.items()} | {
         "windows": len(idx), "k": k, "trials": trials, "control": control}
+
+
+def evaluate_row(model, cfg, w: Windows, batches, control: bool = True) -> dict:
+    """One row of the table: free sampling, and (unless 1-stage) the control table's path given the
+    true goal and body given the true path; diffusion models sample with ``cfg.eval.sampler``."""
+    e = cfg.eval
+    opts = {"sampler": e.sampler} if cfg.model.method in ("hierarchical", "one_stage") else {}
+    row = {"free": evaluate(model, w, batches, e.k, e.trials, e.max_windows, **opts)}
+    if control and cfg.model.method != "one_stage":
+        for name, given in (("path_given_goal", "goal"), ("body_given_path", "path")):
+            row[name] = evaluate(model, w, batches, e.k, e.trials, e.max_windows, control=given, **opts)
+    return row

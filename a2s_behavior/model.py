@@ -150,7 +150,7 @@ class BehaviorModel(nn.Module):
             n_goal = self.norm["goal"](g)
         elif self.method == "hierarchical":
             if n_path is None and n_goal is None:
-                n_goal = self.diffusion.sample(self.goal_net, (B * k, 3), cond=cond, **opts)
+                n_goal = self.diffusion.sample(self.goal_net, (B * k, 3), cond=cond, **{**opts, "method": d.goal_sampler})
             if n_path is None:
                 ctl = n_goal[:, None].expand(-1, F, -1)
                 n_path = self.diffusion.sample(self.path_net, (B * k, F, 5), cond=cond, control=ctl, **opts)

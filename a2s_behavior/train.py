@@ -3,7 +3,9 @@ that load for sampling without the training data (config, normalisation and weig
 
 from __future__ import annotations
 
+import hashlib
 import io
+import json
 import os
 from pathlib import Path
 
@@ -15,7 +17,7 @@ from a2s_behavior.baselines import LocationPrior
 from a2s_behavior.config import BehaviorConfig
 from a2s_behavior.encode import Windows, WindowSpec, crop_scenes
 from a2s_behavior.model import BehaviorModel, window_stats
-from a2s_slam.config import config_hash, dump
+from a2s_slam.config import dump
 from a2s_slam.errors import A2SError
 from a2s_slam.log import log, progress
 
@@ -71,7 +73,7 @@ def train(cfg: BehaviorConfig, windows: Windows, out_dir: str | Path, resume: bo
     step, path = 0, out_dir / CHECKPOINT
     if resume and path.exists():
         ck = torch.load(path, weights_only=False)
-        if ck.get("config_hash") == config_hash(cfg) and "optimizer" in ck:
+        if ck.get("config_hash") == training_hash(cfg) and "optimizer" in ck:
             model.load_state_dict(ck["state"])
             opt.load_state_dict(ck["optimizer"])
             sched.load_state_dict(ck["scheduler"])
@@ -95,11 +97,24 @@ def train(cfg: BehaviorConfig, windows: Windows, out_dir: str | Path, resume: bo
             bar.update(task, completed=step,
                        description=f"train {cfg.model.method} " + " ".join(f"{k} {v.item():.3f}" for k, v in losses.items()))
             if step % cfg.train.checkpoint_every == 0 or step == cfg.train.steps:
-                _save(path, {"config": cfg.model_dump(mode="json"), "config_hash": config_hash(cfg), "step": step,
+                _save(path, {"config": cfg.model_dump(mode="json"), "config_hash": training_hash(cfg), "step": step,
                              "stats": model.stats, "state": model.state_dict(), "optimizer": opt.state_dict(),
                              "scheduler": sched.state_dict()})
     model.eval()
     return model
+
+
+SAMPLING_ONLY = {"eval": None, "diffusion": ("guidance", "sampler", "goal_sampler", "ddim_steps", "clip_x0")}
+
+
+def training_hash(cfg: BehaviorConfig) -> str:
+    """The hash of what training depends on: a checkpoint stays valid when only how it is sampled or
+    evaluated changes (``SAMPLING_ONLY``)."""
+    tree = cfg.model_dump(mode="json")
+    for section, keys in SAMPLING_ONLY.items():
+        for k in keys or list(tree[section]):
+            tree[section].pop(k)
+    return hashlib.sha256(json.dumps(tree, sort_keys=True).encode()).hexdigest()[:16]
 
 
 def load(path: str | Path):

@@ -27,7 +27,7 @@ os.chdir(ROOT)
 from a2s_behavior import datasets
 from a2s_behavior.cli import fit, table, test_windows
 from a2s_behavior.config import BehaviorConfig, variant
-from a2s_behavior.evaluate import evaluate, final_error, path_error, sample_method
+from a2s_behavior.evaluate import evaluate_row, final_error, path_error, sample_method
 from a2s_behavior.train import Batches, load
 from a2s_slam.config import load_config
 from a2s_slam.log import setup_logging
@@ -55,13 +55,8 @@ def run_table(cfg: BehaviorConfig, methods: list[str], work: Path, control: bool
         t_train = time.time() - t0
         w = test_windows(c, test)
         b = Batches(w, c.data.spec(ego=c.model.frame == "ego"), c.model.use_scene)
-        e = c.eval
         t0 = time.time()
-        opts = {"sampler": e.sampler} if c.model.method not in ("location_prior", "gaussian") else {}
-        row = {"free": evaluate(model, w, b, e.k, e.trials, e.max_windows, **opts)}
-        if control and c.model.method != "one_stage":
-            row["path_given_goal"] = evaluate(model, w, b, e.k, e.trials, e.max_windows, control="goal", **opts)
-            row["body_given_path"] = evaluate(model, w, b, e.k, e.trials, e.max_windows, control="path", **opts)
+        row = evaluate_row(model, c, w, b, control)
         row["train_s"], row["eval_s"] = t_train, time.time() - t0
         row["train_windows"] = int(sum(max(0, (len(m) - c.data.past - c.data.future) // c.data.stride + 1)
                                        for m in train if len(m) >= c.data.past + c.data.future))

@@ -21,3 +21,4 @@ eval:
 diffusion:
   sampler: ddim  # 10 deterministic steps: the 24k univ windows × 20 samples stay minutes, not hours
   ddim_steps: 10
+  goal_sampler: ddim  # as measured in BENCHMARKS.md (ddpm, the default, gives hotel 0.149 / 0.217 instead of 0.166 / 0.261)

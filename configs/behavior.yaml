@@ -37,6 +37,7 @@ diffusion:
   cond_drop: 0.1
   guidance: 1.0
   sampler: ddpm
+  goal_sampler: ddpm
   ddim_steps: 10
   clip_x0: 5.0
 train:

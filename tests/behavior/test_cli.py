@@ -53,9 +53,23 @@ def test_train_sample_eval(tmp_path, files):
 def test_bad_input_is_one_clear_error(tmp_path, files, capsys):
     assert run(["train", "--out", str(tmp_path), "--set", "model.colour=red"]) == 2
     assert "unknown key 'model.colour'" in capsys.readouterr().err
-    assert run(["train", "--out", str(tmp_path), *data_args(files), "--set", "data.fps=5"]) == 2
+    assert run(["train", "--out", str(tmp_path), *data_args(files), *TINY, "--set", "data.fps=5"]) == 2
     err = capsys.readouterr().err
     assert files[0] in err.replace("\n", "") and "does not match the config's 5 Hz" in err
     assert run(["sample", "--checkpoint", str(tmp_path / "none"), "--motion", files[0], "--frame", "3",
                 "--out", str(tmp_path / "x.npz")]) == 2
     assert "no checkpoint" in capsys.readouterr().err
+    assert run(["train", "--out", str(tmp_path), *data_args(files)]) == 2  # 40 frames, windows of 64
+    assert "shorter than one window" in capsys.readouterr().err
+
+
+def test_shipped_configs_are_valid_and_behavior_yaml_is_the_defaults():
+    from pathlib import Path
+
+    from a2s_behavior.config import BehaviorConfig
+    from a2s_slam.config import load_config
+
+    configs = Path(__file__).resolve().parents[2] / "configs"
+    assert load_config(BehaviorConfig, configs / "behavior.yaml") == BehaviorConfig()
+    for name in ("behavior-eth-ucy.yaml", "behavior-dog.yaml", "behavior-demo.yaml"):
+        load_config(BehaviorConfig, configs / name)  # unknown keys or bad values would raise

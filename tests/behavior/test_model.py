@@ -66,17 +66,23 @@ def test_guidance_zero_is_the_unconditional_model(setup):
     assert not torch.allclose(g0["goal"], g1["goal"])
 
 
-def test_checkpoint_loads_without_data_and_resumes(setup, tmp_path):
+def test_checkpoint_loads_without_data_and_is_reused(setup, tmp_path):
     cfg, w, model, out = setup
     again = load(out)
     b = Batches(w, cfg.data.spec(), True)(np.arange(2))
     a = model.sample(b, 2, torch.Generator().manual_seed(2))
     c = again.sample(b, 2, torch.Generator().manual_seed(2))
     assert torch.allclose(a["path"], c["path"])
-    longer = BehaviorConfig.model_validate({**TINY, "train": {**TINY["train"], "steps": 401}})
-    assert (out / "config.yaml").exists()
-    train(longer, w, out)  # another config: starts again rather than mixing
-    assert torch.load(out / "checkpoint.pt", weights_only=False)["step"] == 401
+    assert "steps: 400" in (out / "config.yaml").read_text()
+    # only how it samples changes: the finished checkpoint is reused, not retrained
+    resampled = BehaviorConfig.model_validate({**TINY, "diffusion": {**TINY["diffusion"], "guidance": 2.0}})
+    reused = train(resampled, w, out)
+    assert all(torch.equal(x, y) for x, y in zip(reused.state_dict().values(), model.state_dict().values()))
+    # a training key changes: it starts again rather than mixing two configs
+    short = {**TINY, "train": {**TINY["train"], "steps": 3}}
+    first = train(BehaviorConfig.model_validate(short), w, tmp_path).state_dict()
+    second = train(BehaviorConfig.model_validate({**short, "train": {**short["train"], "lr": 1e-4}}), w, tmp_path)
+    assert not all(torch.equal(x, y) for x, y in zip(second.state_dict().values(), first.values()))
 
 
 @pytest.mark.parametrize("name", ["gaussian", "one_stage", "location_prior", "no_scene", "world_frame"])
