@@ -16,8 +16,8 @@ def test_behaviour_recording_verifies_and_holds_the_samples(tmp_path):
     samples = {10: {"goal": np.ones((3, 3)), "path": np.ones((3, 5, 3)) * np.arange(5)[:, None]}}
     rrd = record_behaviour(m, samples, tmp_path / "b.rrd")
     exe = view_command(rrd, web=False)[0]
-    assert subprocess.run([exe, "rrd", "verify", str(rrd)], capture_output=True).returncode == 0
-    printed = subprocess.run([exe, "rrd", "print", str(rrd)], capture_output=True, text=True).stdout
+    assert subprocess.run([exe, "rrd", "verify", str(rrd)], capture_output=True, check=False).returncode == 0
+    printed = subprocess.run([exe, "rrd", "print", str(rrd)], capture_output=True, text=True, check=True).stdout
     for entity in ("scene/occupancy", "scene/agent/track", "scene/agent/bones", "scene/observer",
                    "scene/samples/paths", "scene/samples/goals"):
         assert entity in printed
