@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +14,13 @@ from a2s_behavior import datasets
 from a2s_behavior.config import VARIANTS, BehaviorConfig, variant
 from a2s_behavior.data import heading_of, load_motion
 from a2s_behavior.encode import Windows, from_frame, make_windows, to_frame, window_at
-from a2s_behavior.evaluate import METRICS, evaluate_row, sample_method
+from a2s_behavior.evaluate import (
+    METRICS,
+    evaluate_row,
+    final_error,
+    path_error,
+    sample_method,
+)
 from a2s_behavior.train import CHECKPOINT, Batches, load, train
 from a2s_slam.cli import add_config_args, run_command
 from a2s_slam.config import load_config
@@ -21,32 +28,47 @@ from a2s_slam.errors import A2SError
 from a2s_slam.log import log, out, setup_logging
 
 
+def usable_motions(cfg: BehaviorConfig, motions):
+    """The motions windows are cut from: all of them, except that ETH/UCY and the dog skip their tracks
+    shorter than one window (elsewhere ``check_motion`` refuses a short track, naming its file)."""
+    if cfg.data.dataset not in datasets.SKIP_SHORT:
+        return motions
+    kept = datasets.usable(motions, cfg.data.past + cfg.data.future)
+    if not kept:
+        raise A2SError(f"no track of the {cfg.data.dataset} dataset is as long as one window "
+                       f"({cfg.data.past + cfg.data.future} frames)")
+    return kept
+
+
 def windows_of(cfg: BehaviorConfig, motions, stride: int | None = None) -> Windows:
     spec = cfg.data.spec(ego=cfg.model.frame == "ego")
     if stride is not None:
-        spec = type(spec)(**{**spec.__dict__, "stride": stride})
-    if cfg.data.dataset in datasets.SKIP_SHORT:
-        motions = datasets.usable(motions, spec.frames)
-        if not motions:
-            raise A2SError(f"no track of the {cfg.data.dataset} dataset is as long as one window ({spec.frames} frames)")
+        spec = replace(spec, stride=stride)
     return make_windows(motions, spec, cfg.data.max_observers)
 
 
 def test_windows(cfg: BehaviorConfig, test) -> Windows:
     """Every test window (stride 1); ETH/UCY: exactly the standard protocol's windows."""
-    usable = datasets.usable(test, cfg.data.past + cfg.data.future) if cfg.data.dataset in datasets.SKIP_SHORT else test
-    w = windows_of(cfg, usable, stride=1)
-    if cfg.data.dataset == "eth-ucy":
-        keep = datasets.eth_ucy_test_keys(cfg.data)
-        w = w.take([i for i, k in enumerate(datasets.eth_ucy_window_keys(usable, w)) if k in keep])
-    return w
+    return keyed_test_windows(cfg, test)[0]
+
+
+def keyed_test_windows(cfg: BehaviorConfig, test) -> tuple[Windows, list | None]:
+    """``test_windows`` and, for ETH/UCY, each window's (file stem, pedestrian id, frame id)."""
+    motions = usable_motions(cfg, test)
+    w = windows_of(cfg, motions, stride=1)
+    if cfg.data.dataset != "eth-ucy":
+        return w, None
+    keep = datasets.eth_ucy_test_keys(cfg.data)
+    keys = datasets.eth_ucy_window_keys(motions, w)
+    idx = [i for i, k in enumerate(keys) if k in keep]
+    return w.take(idx), [keys[i] for i in idx]
 
 
 def fit(cfg: BehaviorConfig, out_dir: Path, train_motions=None):
     """Train (or resume, or reuse a finished) model of ``cfg`` in ``out_dir``."""
     if train_motions is None:
         train_motions, _ = datasets.load_split(cfg.data)
-    return train(cfg, windows_of(cfg, train_motions), out_dir)
+    return train(cfg, windows_of(cfg, usable_motions(cfg, train_motions)), out_dir)
 
 
 @run_command
@@ -164,8 +186,7 @@ def demo_cmd(args):
     from a2s_behavior.viz import record_behaviour
 
     cfg = _config(args, "behavior-demo.yaml")
-    cfg = BehaviorConfig.model_validate({**cfg.model_dump(), "data": {**cfg.data.model_dump(), "dataset": "synthetic",
-                                                                      "root": str(args.world)}})
+    cfg.data.dataset, cfg.data.root = "synthetic", str(args.world)
     train_motions, test_motions = datasets.load_split(cfg.data)
     model = fit(cfg, args.out / "model", train_motions)
     m = test_motions[-1]
@@ -184,12 +205,10 @@ def demo_cmd(args):
 
 def predict_cmd(args):
     cfg = _config(args, "behavior-eth-ucy.yaml")
-    cfg = BehaviorConfig.model_validate({**cfg.model_dump(), "data": {**cfg.data.model_dump(), "scene": args.scene}})
+    cfg.data.scene = args.scene
     train_motions, test_motions = datasets.load_split(cfg.data)
     model = load(args.checkpoint) if args.checkpoint else fit(cfg, args.cache / args.scene, train_motions)
-    usable = datasets.usable(test_motions, cfg.data.past + cfg.data.future)
-    w = test_windows(cfg, usable)
-    keys = datasets.eth_ucy_window_keys(usable, w)
+    w, keys = keyed_test_windows(cfg, test_motions)
     b = Batches(w, cfg.data.spec(), cfg.model.use_scene)
     s = sample_method(model, w, np.arange(len(w)), b, args.k, torch.Generator().manual_seed(0))
     T = w.T_world_ego
@@ -201,6 +220,5 @@ def predict_cmd(args):
     np.savez(args.out, frame_id=np.array([k_[2] for k_ in keys]), agent_id=np.array([k_[1] for k_ in keys]),
              source_file=np.array([k_[0] for k_ in keys]), past=past, future=future,
              samples=samples.reshape(n, k, F, 3)[..., :2])
-    ade = np.linalg.norm(samples.reshape(n, k, F, 3)[..., :2] - future[:, None], axis=-1)
-    out.print(f"{args.scene}: {n} windows, best-of-{k} ADE {ade.mean(-1).min(1).mean():.3f} m, "
-              f"FDE {ade[..., -1].min(1).mean():.3f} m -> {args.out}")
+    out.print(f"{args.scene}: {n} windows, best-of-{k} ADE {path_error(s['path'], w.path).mean():.3f} m, "
+              f"FDE {final_error(s['path'], w.path).mean():.3f} m -> {args.out}")

@@ -101,8 +101,8 @@ def variant(cfg: BehaviorConfig, name: str) -> BehaviorConfig:
     """``cfg`` with the overrides of the table row ``name`` (see ``VARIANTS``)."""
     if name not in VARIANTS:
         raise ValueError(f"unknown method {name!r}; choose from {', '.join(VARIANTS)}")
-    tree = cfg.model_dump()
+    out = cfg.model_copy(deep=True)
     for key, value in VARIANTS[name].items():
         section, field = key.split(".")
-        tree[section][field] = value
-    return BehaviorConfig.model_validate(tree)
+        setattr(getattr(out, section), field, value)
+    return out

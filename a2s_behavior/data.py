@@ -18,6 +18,7 @@ from scipy.spatial.transform import Rotation, Slerp
 from a2s_slam.errors import A2SError
 
 FORMAT_VERSION = 1
+PER_FRAME = ("timestamps", "T_world_agent", "bones", "joints", "observers", "T_world_observer")
 
 
 class MotionError(A2SError):
@@ -74,12 +75,12 @@ class Motion:
         """(N,) yaw of the agent's +x axis on the floor."""
         return heading_of(self.T_world_agent)
 
+    def frames(self, idx) -> Motion:
+        """The motion at frames ``idx`` (a slice or indices); the scene is shared."""
+        return replace(self, **{k: getattr(self, k)[idx] for k in PER_FRAME if getattr(self, k) is not None})
+
     def slice(self, start: int, stop: int) -> Motion:
-        cut = {k: (v[start:stop] if v is not None else None)
-               for k, v in (("timestamps", self.timestamps), ("T_world_agent", self.T_world_agent),
-                            ("bones", self.bones), ("joints", self.joints), ("observers", self.observers),
-                            ("T_world_observer", self.T_world_observer))}
-        return replace(self, **cut)
+        return self.frames(slice(start, stop))
 
 
 def heading_of(T_world_x: np.ndarray) -> np.ndarray:

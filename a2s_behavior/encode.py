@@ -131,9 +131,7 @@ def window_at(m: Motion, t: int, spec: WindowSpec, max_observers: int = 1) -> Wi
     if not spec.past - 1 <= t < len(m):
         raise ValueError(f"{m.source or m.name}: frame {t} needs {spec.past - 1} frames before it (has {len(m)})")
     idx = np.minimum(np.arange(t + spec.future + 1), len(m) - 1)
-    padded = replace(m, timestamps=m.timestamps[0] + np.arange(len(idx)) / spec.fps, **{
-        k: getattr(m, k)[idx] for k in ("T_world_agent", "bones", "joints", "observers", "T_world_observer")
-        if getattr(m, k) is not None})
+    padded = replace(m.frames(idx), timestamps=m.timestamps[0] + np.arange(len(idx)) / spec.fps)
     kind = "bones" if m.bones is not None else "joints" if m.joints is not None else "none"
     cols = _encode_motion(padded, np.array([t]), spec, max_observers)
     return Windows(*cols, np.zeros(1, int), np.array([t]), [m.scene], kind)

@@ -79,17 +79,19 @@ def sample_method(method, w: Windows, idx: np.ndarray, batches, k: int, generato
 
 def evaluate(method, w: Windows, batches, k: int = 16, trials: int = 12, max_windows: int | None = None,
              control: str | None = None, seed: int = 0, **opts) -> dict:
-    """minADE of each metric: per trial the mean over windows; returned as mean and std over trials."""
+    """minADE of each metric (and minFDE as "final"): per trial the mean over windows; returned as mean
+    and std over trials."""
     idx = np.arange(len(w))
     if max_windows is not None and len(idx) > max_windows:
         idx = idx[np.linspace(0, len(idx) - 1, max_windows).round().astype(int)]
-    per_trial = {m: [] for m in METRICS}
+    per_trial = {m: [] for m in (*METRICS, "final")}
     for trial in range(trials):
         gen = torch.Generator().manual_seed(seed + 1000 * trial)
         s = sample_method(method, w, idx, batches, k, gen, control, **opts)
         truth_path, truth_body = w.path[idx], w.body[idx]
         per_trial["goal"].append(goal_error(s["goal"], w.goal[idx]).mean())
         per_trial["path"].append(path_error(s["path"], truth_path).mean())
+        per_trial["final"].append(final_error(s["path"], truth_path).mean())
         per_trial["orientation"].append(orientation_error(s["path"], truth_path).mean())
         per_trial["body"].append(body_error(s["body"], truth_body, w.body_kind).mean())
     return {m: {"mean": float(np.mean(v)), "std": float(np.std(v))} for m, v in per_trial.items()} | {

@@ -23,11 +23,6 @@ class Normalizer(nn.Module):
         self.register_buffer("mean", torch.as_tensor(mean, dtype=torch.float32))
         self.register_buffer("std", torch.as_tensor(np.maximum(std, 1e-3), dtype=torch.float32))
 
-    @classmethod
-    def of(cls, x: np.ndarray) -> Normalizer:
-        flat = x.reshape(-1, x.shape[-1])
-        return cls(flat.mean(0), flat.std(0))
-
     def __call__(self, x):
         return (x - self.mean) / self.std
 
@@ -136,7 +131,7 @@ class BehaviorModel(nn.Module):
         frame. ``goal`` (B, 3) or ``path`` (B, F, 5) fix that stage and sample the rest."""
         d = self.cfg.diffusion
         opts = {"method": sampler or d.sampler, "guidance": d.guidance if guidance is None else guidance,
-                    "ddim_steps": ddim_steps or d.ddim_steps, "generator": generator, "clip": d.clip_x0}
+                "ddim_steps": ddim_steps or d.ddim_steps, "generator": generator, "clip": d.clip_x0}
         b = self.prepare(batch)
         B, F, D = len(b["past"]), self.future, len(self.body_keep)
         cond = self.codes(b).repeat_interleave(k, 0)
@@ -146,8 +141,6 @@ class BehaviorModel(nn.Module):
         if self.method == "one_stage":
             x = self.diffusion.sample(self.joint_net, (B * k, F, 5 + D), cond=cond, control=None, **opts)
             n_path, n_body = x[..., :5], x[..., 5:]
-            g = self.norm["path"].inverse(n_path)[:, -1, :3]
-            n_goal = self.norm["goal"](g)
         elif self.method == "hierarchical":
             if n_path is None and n_goal is None:
                 n_goal = self.diffusion.sample(self.goal_net, (B * k, 3), cond=cond, **{**opts, "method": d.goal_sampler})
@@ -157,16 +150,19 @@ class BehaviorModel(nn.Module):
             n_body = (self.diffusion.sample(self.body_net, (B * k, F, D), cond=cond, control=n_path, **opts)
                       if self.body_net is not None else n_path.new_zeros(B * k, F, 0))
         else:  # gaussian
-            gen = generator
             if n_path is None and n_goal is None:
-                n_goal = _draw(self.goal_net(cond), gen)
+                n_goal = _draw(self.goal_net(cond), generator)
             if n_path is None:
-                n_path = _draw(self.path_net(torch.cat([cond, n_goal], -1)), gen).view(B * k, F, 5)
-            n_body = (_draw(self.body_net(torch.cat([cond, n_path.flatten(1)], -1)), gen).view(B * k, F, D)
+                n_path = _draw(self.path_net(torch.cat([cond, n_goal], -1)), generator).view(B * k, F, 5)
+            n_body = (_draw(self.body_net(torch.cat([cond, n_path.flatten(1)], -1)), generator).view(B * k, F, D)
                       if self.body_net is not None else n_path.new_zeros(B * k, F, 0))
         p = self.norm["path"].inverse(n_path)
-        g = goal.repeat_interleave(k, 0) if goal is not None else (
-            self.norm["goal"].inverse(n_goal) if n_goal is not None and path is None else p[:, -1, :3])
+        if goal is not None:
+            g = rep(goal)
+        elif n_goal is None or path is not None:  # 1-stage, or a given path: the goal is where it ends
+            g = p[:, -1, :3]
+        else:
+            g = self.norm["goal"].inverse(n_goal)
         full = n_body.new_zeros(B * k, F, self.body_dim)
         full[..., self.body_keep] = n_body
         body = self.norm["body"].inverse(full)

@@ -11,7 +11,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import yaml
 
 from a2s_behavior.baselines import LocationPrior
 from a2s_behavior.config import BehaviorConfig
@@ -141,6 +140,3 @@ def _save(path: Path, obj: dict):
     tmp.write_bytes(buf.getvalue())
     os.replace(tmp, path)
 
-
-def config_of(path: str | Path) -> BehaviorConfig:
-    return BehaviorConfig.model_validate(yaml.safe_load(Path(path).read_text()))

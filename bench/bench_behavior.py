@@ -27,7 +27,7 @@ os.chdir(ROOT)
 from a2s_behavior import datasets
 from a2s_behavior.cli import fit, table, test_windows
 from a2s_behavior.config import BehaviorConfig, variant
-from a2s_behavior.evaluate import evaluate_row, final_error, path_error, sample_method
+from a2s_behavior.evaluate import evaluate, evaluate_row
 from a2s_behavior.train import Batches, load
 from a2s_slam.config import load_config
 from a2s_slam.log import setup_logging
@@ -76,23 +76,18 @@ def table_part(args, cfg):
 def eth_ucy(args, cfg):
     out = {"config": cfg.model_dump(mode="json"), "scenes": {}, "published_average": PUBLISHED}
     for scene in args.scenes.split(","):
-        c = BehaviorConfig.model_validate({**cfg.model_dump(), "data": {**cfg.data.model_dump(), "scene": scene}})
+        c = cfg.model_copy(deep=True)
+        c.data.scene = scene
         train, test = datasets.load_split(c.data)
         t0 = time.time()
         model = fit(c, WORK / "behavior-eth-ucy" / scene, train)
         t_train = time.time() - t0
         w = test_windows(c, test)
-        b = Batches(w, c.data.spec(), False)
-        ade, fde = [], []
-        for trial in range(c.eval.trials):
-            s = sample_method(model, w, np.arange(len(w)), b, c.eval.k, torch.Generator().manual_seed(1000 * trial),
-                              sampler=c.eval.sampler)
-            ade.append(path_error(s["path"], w.path).mean())
-            fde.append(final_error(s["path"], w.path).mean())
-        out["scenes"][scene] = {"windows": len(w), "ade": float(np.mean(ade)), "ade_std": float(np.std(ade)),
-                                "fde": float(np.mean(fde)), "fde_std": float(np.std(fde)), "train_s": t_train}
-        print(f"{scene}: {len(w)} windows, ADE {np.mean(ade):.3f} FDE {np.mean(fde):.3f} (train {t_train:.0f} s)",
-              flush=True)
+        r = evaluate(model, w, Batches(w, c.data.spec(), False), c.eval.k, c.eval.trials, sampler=c.eval.sampler)
+        (ade, ade_std), (fde, fde_std) = ((r[m]["mean"], r[m]["std"]) for m in ("path", "final"))
+        out["scenes"][scene] = {"windows": len(w), "ade": ade, "ade_std": ade_std, "fde": fde, "fde_std": fde_std,
+                                "train_s": t_train}
+        print(f"{scene}: {len(w)} windows, ADE {ade:.3f} FDE {fde:.3f} (train {t_train:.0f} s)", flush=True)
     sc = out["scenes"].values()
     out["average"] = {"ade": float(np.mean([s["ade"] for s in sc])), "fde": float(np.mean([s["fde"] for s in sc]))}
     print(f"average: ADE {out['average']['ade']:.3f} FDE {out['average']['fde']:.3f}")
