@@ -29,6 +29,7 @@ import numpy as np
 from a2s_slam.config import StrictModel
 from a2s_slam.geometry import pose_from_quat_trans, rot_to_quat, rotation_angle
 from a2s_slam.log import log
+from a2s_slam.loop_consistency import LoopSupport, loop_support
 
 
 class GraphConfig(StrictModel):
@@ -54,6 +55,25 @@ class GraphConfig(StrictModel):
     robust_kernel: Literal["huber", "cauchy", "none"] = "cauchy"  # kernel on robust edges in the first LM
     robust_k: float = 4.1  # kernel width on the Mahalanobis norm (sqrt of chi2_6(0.99) = 4.1), times sqrt(s)
     least_squares_start: bool = False
+    # Seeding from consistent loops (a2s_slam/loop_consistency.py): loops that a neighbouring loop
+    # closes a consistent cycle with (pair error at most consistency_k times the median pair's,
+    # neighbours within consistency_window odometry steps at both ends) set the start of GNC (a robust LM on
+    # the odometry and them only) and the residual scale (their median); GNC still decides every
+    # robust edge, these included. Used when at least 5 loops are supported. Off by default: on the
+    # g2o benchmarks it meets the goals the plain path misses, but on the 7-Scenes registration it
+    # was 3-6 mm worse in ATE (BENCHMARKS.md, "Robust back end").
+    consistency: bool = False
+    consistency_window: int = 2
+    consistency_k: float = 30.0
+    # GNC's inlier bound for the supported loops may be wider than everyone else's (true loops are
+    # heavier-tailed than chi-square; a consistent neighbour is independent evidence): up to this
+    # factor, but never reaching into the errors of the unsupported loops (half their median at the
+    # seeded solution; docs/graph.md). 1: the same bound for every loop.
+    supported_threshold: float = 100.0
+    widen_min_neighbours: int = 2  # the wider bound is for loops with at least this many consistent neighbours
+    # The seeded start also runs from GTSAM's chordal initialisation (InitializePose3) of the same
+    # edges and keeps the lower robust cost: LM from poor initial values stops in a poor minimum.
+    chordal_start: bool = True
     reject_weight: float = 0.5  # robust edges whose final GNC weight is below this are rejected
     max_iterations: int = 100  # LM iterations (each solve, including each GNC inner solve)
     # GNC outer iterations. The superlinear schedule takes mu from 1e-6 to ~1 in 5 steps and to
@@ -110,11 +130,26 @@ class GraphResult:
     components: list[set[int]] = field(default_factory=list)  # connected over accepted edges
     gauge_keys: list[int] = field(default_factory=list)  # keys held at their initial pose (no anchor)
     scale: float = 1.0  # robust residual scale s used for the thresholds (1: the stated covariances)
+    supported: list[int] = field(default_factory=list)  # loops a consistent neighbour vouched for (seeding)
     chi2_threshold: float = 0.0  # squared Mahalanobis bound of an inlier: s * chi2_6(inlier_chi2_prob)
 
     @property
     def rejected(self) -> list[int]:
         return sorted(k for k, ok in self.inlier.items() if not ok)
+
+
+def psd_information(information) -> tuple[np.ndarray, bool]:
+    """The information matrix, symmetrised; if it has a negative eigenvalue (an invalid input: its
+    cost is negative along that direction), the matrix with each eigenvalue replaced by its absolute
+    value (same eigenvectors). Clipping them to zero instead leaves directions almost free, which
+    an otherwise well-constrained graph (cubicle) then drifts along. Returns the matrix and whether
+    it was changed."""
+    m = np.asarray(information, dtype=np.float64)
+    m = 0.5 * (m + m.T)
+    values, vectors = np.linalg.eigh(m)
+    if values[0] >= 0:
+        return m, False
+    return (vectors * np.abs(values)) @ vectors.T, True
 
 
 def chi2_quantile(p: float, dof: int = 6) -> float:
@@ -149,6 +184,7 @@ class PoseGraph:
         self.edges: dict[int, Edge] = {}
         self.priors: dict[int, Prior] = {}
         self._next_id = 0
+        self.repaired: list[int] = []  # ids whose information was not positive semi-definite (projected)
         self._isam: gtsam.ISAM2 | None = None
         self._isam_done: set[int] = set()  # ids already handed to iSAM2
         self._isam_keys: set[int] = set()
@@ -162,15 +198,22 @@ class PoseGraph:
         for k in (edge.i, edge.j):
             if k not in self.initial:
                 raise KeyError(f"edge {edge.i}->{edge.j}: pose {k} was not added (add_pose first)")
-        return self._add(self.edges, edge)
+        information, repaired = psd_information(edge.information)
+        id_ = self._add(self.edges, Edge(edge.i, edge.j, edge.T_ij, information, edge.kind, edge.robust))
+        if repaired:
+            self.repaired.append(id_)
+        return id_
 
     def add_prior(self, key: int, T_world: np.ndarray, information: np.ndarray,
                   robust: bool = True, kind: str = "localizer") -> int:
         """An absolute pose measurement (the localizer's): robust ones are GNC candidates."""
         if key not in self.initial:
             raise KeyError(f"prior on pose {key}, which was not added (add_pose first)")
-        return self._add(self.priors, Prior(int(key), np.asarray(T_world, float), np.asarray(information, float),
-                                            kind, robust))
+        information, repaired = psd_information(information)
+        id_ = self._add(self.priors, Prior(int(key), np.asarray(T_world, float), information, kind, robust))
+        if repaired:
+            self.repaired.append(id_)
+        return id_
 
     def anchor(self, key: int, T_world: np.ndarray | None = None) -> int:
         """Fix the gauge: a stiff, non-robust prior holding ``key`` at ``T_world`` (default: its initial pose)."""
@@ -249,28 +292,42 @@ class PoseGraph:
         start = {**self.initial, **{k: v for k, v in (initial or {}).items() if k in self.initial}}
         values = self._values(start)
         robust_ids = [i for i in sorted(self.edges) + sorted(self.priors) if self._is_robust(i)]
-        # 1. LM with the robust kernel (its width scaled to the residuals at the start).
         graph, ids, gauge = self._build(robust_kernels=True, scale=self.residual_scale(values, robust_ids))
-        lm = gtsam.LevenbergMarquardtOptimizer(graph, values, self._lm_params())
-        estimate = lm.optimize()
-        iterations = lm.iterations()
-        if c.least_squares_start and c.robust_kernel != "none" and robust_ids:
-            # 1b. The same robust LM from the plain least-squares solution; keep the lower robust cost.
-            plain, _, _ = self._build(robust_kernels=False)
-            ls = gtsam.LevenbergMarquardtOptimizer(plain, values, self._lm_params()).optimize()
-            other = gtsam.LevenbergMarquardtOptimizer(graph, ls, self._lm_params()).optimize()
-            cost, cost_other = graph.error(estimate), graph.error(other)
-            log.debug("pose graph: robust cost %.6g from the initial values, %.6g from least squares",
-                      cost, cost_other)
-            if cost_other < cost:
-                estimate = other
-        log.debug("pose graph: robust LM %d iterations, %.1f s", iterations, time.perf_counter() - t0)
-        # 2. The inlier threshold: chi2_6(p), times the residual scale at the robust solution.
-        scale = self.residual_scale(estimate, robust_ids)
+        support = self.loop_support() if c.consistency and gnc else None
+        trusted = sorted(support.supported) if support is not None and len(support.supported) >= 5 else []
+        if trusted:
+            # 1. Seeded: robust LM on the odometry and the loops a consistent neighbour vouches for.
+            estimate, iterations = self._seeded_start(values, trusted)
+            log.debug("pose graph: %d of %d loops consistent with a neighbour (%d pairs); seeded LM %.1f s",
+                      len(trusted), sum(e.robust for e in self.edges.values()), support.pairs,
+                      time.perf_counter() - t0)
+        else:
+            # 1. LM with the robust kernel (its width scaled to the residuals at the start).
+            lm = gtsam.LevenbergMarquardtOptimizer(graph, values, self._lm_params())
+            estimate = lm.optimize()
+            iterations = lm.iterations()
+            if c.least_squares_start and c.robust_kernel != "none" and robust_ids:
+                # 1b. The same robust LM from the plain least-squares solution; keep the lower robust cost.
+                plain, _, _ = self._build(robust_kernels=False)
+                ls = gtsam.LevenbergMarquardtOptimizer(plain, values, self._lm_params()).optimize()
+                other = gtsam.LevenbergMarquardtOptimizer(graph, ls, self._lm_params()).optimize()
+                cost, cost_other = graph.error(estimate), graph.error(other)
+                log.debug("pose graph: robust cost %.6g from the initial values, %.6g from least squares",
+                          cost, cost_other)
+                if cost_other < cost:
+                    estimate = other
+            log.debug("pose graph: robust LM %d iterations, %.1f s", iterations, time.perf_counter() - t0)
+        # 2. The inlier threshold: chi2_6(p), times the residual scale at that solution (of the
+        # trusted loops when seeded: false loops cannot inflate it).
+        scale = (self.residual_scale(estimate, trusted, fitted=trusted) if trusted
+                 else self.residual_scale(estimate, robust_ids))
         chi2 = scale * chi2_quantile(c.inlier_chi2_prob)
         # 3. GNC from the robust solution; odometry, anchors and gauge priors are known inliers.
         if gnc and robust_ids:
-            estimate, w, threshold = self._gnc(graph, ids, estimate, 0.5 * chi2)
+            # the wider bound only for loops at least two neighbours agree with
+            strong = {i for i in trusted if support.neighbours.get(i, 0) >= c.widen_min_neighbours}
+            widen_by = self._supported_widening(estimate, robust_ids, trusted, chi2) if strong else 1.0
+            estimate, w, threshold = self._gnc(graph, ids, estimate, 0.5 * chi2, strong, widen_by)
             chi2, scale = 2 * threshold, 2 * threshold / chi2_quantile(c.inlier_chi2_prob)
             weights = {ids[n]: float(w[n]) for n in range(len(ids)) if self._is_robust(ids[n])}
             inlier = {i: weights[i] >= c.reject_weight for i in weights}
@@ -293,7 +350,7 @@ class PoseGraph:
             cost_initial=self.cost(start), cost_final=self.cost(poses, accepted), iterations=iterations,
             seconds=time.perf_counter() - t0, scale=scale, chi2_threshold=chi2,
             components=_components(self.initial, [self.edges[i] for i in accepted if i in self.edges]),
-            gauge_keys=gauge)
+            gauge_keys=gauge, supported=trusted)
         if result.rejected:
             log.info("pose graph: %d of %d robust edges/priors rejected", len(result.rejected), len(inlier))
         if len(result.components) > 1:
@@ -301,13 +358,79 @@ class PoseGraph:
                         sorted((len(s) for s in result.components), reverse=True))
         return result
 
-    def residual_scale(self, values: gtsam.Values, ids: list[int]) -> float:
-        """Robust scale s of the stated covariances (s > 1: they are over-confident) at ``values``."""
+    def loop_support(self) -> LoopSupport:
+        """Which loops a neighbouring loop closes a consistent cycle with (loop_consistency.py)."""
+        c = self.config
+        odometry = [(e.i, e.j, e.T_ij) for e in self.edges.values() if not e.robust]
+        loops = [(i, e.i, e.j, e.T_ij, e.information) for i, e in self.edges.items() if e.robust]
+        return loop_support(self.initial, odometry, loops, c.consistency_window, c.consistency_k)
+
+    def _supported_widening(self, values: gtsam.Values, robust_ids: list[int], trusted: list[int],
+                            chi2: float) -> float:
+        """How much wider GNC's bound is for the supported loops: ``supported_threshold``, cut to half
+        the median d^2 of the unsupported ones at ``values`` (over the bound), at least 1."""
+        c = self.config
+        vouched = set(trusted)
+        d2 = [2.0 * self._factor(i, False).error(values) for i in robust_ids if i not in vouched]
+        if not d2:
+            return c.supported_threshold
+        return float(np.clip(0.5 * np.median(d2) / chi2, 1.0, max(c.supported_threshold, 1.0)))
+
+    def _seeded_start(self, values: gtsam.Values, trusted: list[int]) -> tuple[gtsam.Values, int]:
+        """Robust LM on the known inliers and ``trusted`` only, from ``values``, from the least-squares
+        solution of the same graph and (``chordal_start``) from its chordal initialisation; the
+        lowest robust cost wins. Components of that graph that no prior holds are held at their start."""
+        c = self.config
+        chosen = [i for i in sorted(self.edges) + sorted(self.priors) if not self._is_robust(i)] + trusted
+        edges = [self.edges[i] for i in chosen if i in self.edges]
+        held = {self.priors[i].key for i in chosen if i in self.priors}
+        gauge = [min(comp) for comp in _components(self.initial, edges) if not comp & held]
+        sigma = gtsam.noiseModel.Isotropic.Sigma(6, c.anchor_sigma)
+
+        def build(kernels: bool, kernel_scale: float = 1.0) -> gtsam.NonlinearFactorGraph:
+            graph = gtsam.NonlinearFactorGraph()
+            for i in chosen:
+                graph.add(self._factor(i, kernels, kernel_scale))
+            for k in gauge:
+                graph.add(gtsam.PriorFactorPose3(k, _pose3(self.initial[k]), sigma))
+            return graph
+
+        # the supported loops are nearly all true: least squares first escapes the poor minima a
+        # robust kernel stops in from far-off initial values (cubicle's are all identity); the
+        # kernel's width comes from the residuals there
+        plain = build(False)
+        ls = gtsam.LevenbergMarquardtOptimizer(plain, values, self._lm_params()).optimize()
+        graph = build(True, self.residual_scale(ls, trusted, fitted=trusted))
+        starts = {"the start": values, "least squares": ls}
+        if c.chordal_start:
+            try:
+                chordal = gtsam.InitializePose3.initialize(plain)
+            except RuntimeError as err:  # e.g. a near-degenerate information GTSAM's initialiser cannot take
+                log.debug("pose graph: no chordal initialisation (%s)", str(err).splitlines()[0] if str(err) else err)
+            else:
+                start = gtsam.Values()
+                for k in self.initial:
+                    start.insert(k, chordal.atPose3(k) if chordal.exists(k) else values.atPose3(k))
+                starts["chordal"] = start
+        estimate, best, iterations = None, math.inf, 0
+        for name, start in starts.items():
+            lm = gtsam.LevenbergMarquardtOptimizer(graph, start, self._lm_params())
+            candidate = lm.optimize()
+            cost = graph.error(candidate)
+            log.debug("pose graph: seeded robust cost %.6g from %s", cost, name)
+            if cost < best:
+                estimate, best, iterations = candidate, cost, lm.iterations()
+        return estimate, iterations
+
+    def residual_scale(self, values: gtsam.Values, ids: list[int], fitted: list[int] | None = None) -> float:
+        """Robust scale s of the stated covariances (s > 1: they are over-confident) at ``values``,
+        from the robust edges/priors ``ids``; ``fitted``: the robust ones the solution was fitted to
+        (default: all), for the redundancy."""
         if not self.config.estimate_scale or len(ids) < 5:
             return 1.0
-        return self._scale_of([2.0 * self._factor(i, False).error(values) for i in ids])
+        return self._scale_of([2.0 * self._factor(i, False).error(values) for i in ids], fitted)
 
-    def _scale_of(self, d2) -> float:
+    def _scale_of(self, d2, fitted: list[int] | None = None) -> float:
         """s = median d^2 / (median of chi2_6 * redundancy), at least ``min_scale``.
 
         The redundancy (m - n + c) / m (m edges and priors, n poses, c components) is the share of a
@@ -316,20 +439,24 @@ class PoseGraph:
         """
         if not self.config.estimate_scale or len(d2) < 5:
             return 1.0
-        m = len(self.edges) + sum(p.kind != "anchor" for p in self.priors.values())
-        redundancy = (m - len(self.initial) + len(_components(self.initial, self.edges.values()))) / m
+        used = set(fitted) if fitted is not None else None
+        edges = [e for i, e in self.edges.items() if used is None or not e.robust or i in used]
+        priors = [p for i, p in self.priors.items() if p.kind != "anchor" and (used is None or not p.robust or i in used)]
+        m = len(edges) + len(priors)
+        redundancy = (m - len(self.initial) + len(_components(self.initial, edges))) / m
         return float(max(np.median(d2) / (chi2_quantile(0.5) * max(redundancy, 1e-3)), self.config.min_scale, 1e-12))
 
-    def _gnc(self, graph, ids: list[int], start: gtsam.Values,
-             threshold: float) -> tuple[gtsam.Values, np.ndarray, float]:
+    def _gnc(self, graph, ids: list[int], start: gtsam.Values, threshold: float,
+             widen: set[int] = frozenset(), widen_by: float = 1.0) -> tuple[gtsam.Values, np.ndarray, float]:
         """GNC (TLS or GM; Yang et al., RA-L 2020) from ``start``: non-robust factors and gauge priors
         are known inliers; ``threshold`` is on GTSAM's factor error (0.5 d^2), so it is half the
         chi-square bound. Each outer step reweights the robust edges (a weight w scales an edge's
         information) and runs a short LM from the previous step's estimate. GTSAM's GncOptimizer starts
         every inner solve from the initial values instead, which made it 40-500x plain LM on the g2o
         benchmarks; warm starts need one or two LM iterations a step.
-        With ``gnc_rescale`` the threshold follows the residual scale at each step's estimate.
-        Returns the estimate, one weight per factor of ``graph`` (1 for known inliers) and the final
+        With ``gnc_rescale`` the threshold follows the residual scale at each step's estimate. Edges
+        and priors in ``widen`` (the loops a consistent neighbour vouches for) get ``widen_by`` times
+        the threshold. Returns the estimate, one weight per factor of ``graph`` (1 for known inliers) and the final
         threshold."""
         c = self.config
         robust = [n for n in range(len(ids)) if self._is_robust(ids[n])]
@@ -345,18 +472,20 @@ class PoseGraph:
         estimate = start
         u2 = np.array([gaussian[n].error(estimate) for n in robust])
         tls = c.loss == "tls"
-        top = float(u2.max()) if len(u2) else 0.0
-        if not robust or 2 * top <= threshold:
+        factor = np.array([widen_by if ids[n] in widen else 1.0 for n in robust])
+        bound = threshold * factor  # per robust factor
+        if not robust or np.all(2 * u2 <= bound):
             return estimate, weights, threshold  # every robust edge is already an inlier: nothing to do
-        mu = threshold / (2 * top - threshold) if tls else 2 * top / threshold
+        out = 2 * u2 > bound
+        mu = float(np.min(bound[out] / (2 * u2[out] - bound[out]))) if tls else float(np.max(2 * u2 / bound))
         t0, previous = time.perf_counter(), None
         for step in range(c.gnc_max_iterations):
             if tls:  # closed-form TLS weights at this mu
-                lo, hi = mu / (mu + 1) * threshold, (mu + 1) / mu * threshold
-                w = np.clip(np.sqrt(threshold * mu * (mu + 1) / np.maximum(u2, 1e-300)) - mu, 0.0, 1.0)
+                lo, hi = mu / (mu + 1) * bound, (mu + 1) / mu * bound
+                w = np.clip(np.sqrt(bound * mu * (mu + 1) / np.maximum(u2, 1e-300)) - mu, 0.0, 1.0)
                 w = np.where(u2 <= lo, 1.0, np.where(u2 >= hi, 0.0, w))
             else:  # Geman-McClure
-                w = (mu * threshold / (u2 + mu * threshold)) ** 2
+                w = (mu * bound / (u2 + mu * bound)) ** 2
             weighted = gtsam.NonlinearFactorGraph(known)
             for n, wn in zip(robust, w):
                 if wn > 1e-8:
@@ -364,11 +493,16 @@ class PoseGraph:
             estimate = gtsam.LevenbergMarquardtOptimizer(weighted, estimate, inner).optimize()
             u2 = np.array([gaussian[n].error(estimate) for n in robust])
             cost = weighted.error(estimate)
-            binary = tls and np.all((w < 1e-3) | (w > 1 - 1e-3))
+            # binary weights say "done" only near TLS proper (mu >= 1): at a tiny mu (set by one huge
+            # residual) every weight is close to 0
+            binary = tls and mu >= 1 and np.all((w < 1e-3) | (w > 1 - 1e-3))
+            log.debug("pose graph: GNC step %d, mu %.3g, %d of %d weights >= 0.5, weighted cost %.6g",
+                      step, mu, int((w >= 0.5).sum()), len(w), cost)
             if c.gnc_rescale:  # the bound at this estimate: smaller once false loops stop bending it
                 rescaled = 0.5 * chi2_quantile(c.inlier_chi2_prob) * self._scale_of(2 * u2)
                 if abs(rescaled - threshold) > 1e-2 * threshold:
                     threshold, binary, previous = rescaled, False, None
+                    bound = threshold * factor
             # the cost only says "done" once the surrogate is close to the real loss (mu >= 1): at small
             # mu all weights are alike and warm-started solves barely change the cost
             settled = previous is not None and abs(previous - cost) <= c.gnc_cost_tol * max(previous, 1e-12)
@@ -516,6 +650,11 @@ class PoseGraph:
                 kind, robust = tag or ("localizer", True)
                 graph.add_prior(int(tok[1]), pose_from_quat_trans(v[3:7], v[0:3]), info_from_g2o(v[7:28]), robust, kind)
                 tag = None
+        if graph.repaired:
+            log.warning("pose graph: %d of %d information matrices in the g2o input were not positive "
+                        "semi-definite (e.g. edge/prior id %d); their negative eigenvalues were replaced by "
+                        "their absolute values", len(graph.repaired),
+                        len(graph.edges) + len(graph.priors), graph.repaired[0])
         return graph
 
 

@@ -9,7 +9,8 @@ box (centred, +-half its extent) and the information of a randomly chosen true l
 
 Cost ratio = cost of the clean graph's edges at the GNC solution / the same at the clean LM
 solution (GTSAM's error, 0.5 * sum of squared Mahalanobis errors); cost_ratio_best divides by the
-lower of that and the clean graph's cost through the robust back end (plain LM can stop in a poor
+lowest of that, the clean graph's cost through the robust back end and plain LM on the clean graph
+from GTSAM's chordal initialisation (plain LM from the file's initial values can stop in a poor
 local minimum). Both run in this process, so the
 time ratio GNC / clean LM is meaningful on a noisy machine. Also: incremental (iSAM2, the graph fed
 in four sessions by vertex id) against batch LM with the same kernel.
@@ -29,6 +30,7 @@ import sys
 import time
 from pathlib import Path
 
+import gtsam
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -59,6 +61,17 @@ def add_false_loops(graph: PoseGraph, fraction: float, extent: np.ndarray, seed:
     return ids
 
 
+def chordal_lm_cost(graph: PoseGraph) -> float:
+    """Cost of plain LM on every edge from GTSAM's chordal initialisation (nan if GTSAM refuses it)."""
+    factors, _, _ = graph._build(robust_kernels=False)
+    try:
+        start = gtsam.InitializePose3.initialize(factors)
+    except RuntimeError:
+        return float("nan")
+    estimate = gtsam.LevenbergMarquardtOptimizer(factors, start, graph._lm_params()).optimize()
+    return graph.cost({k: estimate.atPose3(k).matrix() for k in graph.initial})
+
+
 def pose_gap(a: dict, b: dict) -> tuple[float, float]:
     """Largest rotation (rad) and translation (m) difference between two pose sets."""
     rot = max(np.arccos(np.clip((np.trace(a[k][:3, :3].T @ b[k][:3, :3]) - 1) / 2, -1, 1)) for k in a)
@@ -84,9 +97,16 @@ def bench_graph(name: str, fractions: list[float], seed: int, config: GraphConfi
     rc = robust_clean.optimize()
     row.update(robust_clean_cost=clean.cost(rc.poses, clean_ids), robust_clean_seconds=time.perf_counter() - t,
                robust_clean_rejected=len(rc.rejected))
-    best = min(cost_clean, row["robust_clean_cost"])
+    # ... and plain LM from GTSAM's chordal initialisation (torus3D: LM from the file's initial values
+    # stops at 2.5x the cost this finds)
+    t = time.perf_counter()
+    row["chordal_clean_cost"] = chordal_lm_cost(clean)
+    row["chordal_clean_seconds"] = time.perf_counter() - t
+    best = min(cost_clean, row["robust_clean_cost"], row["chordal_clean_cost"])
+    row["best_clean_cost"] = best
     print(f"{name}: {row['vertices']} vertices, {row['edges']} edges; clean LM cost {cost_clean:.6g} in {t_lm:.2f} s; "
-          f"clean through the robust back end {row['robust_clean_cost']:.6g} ({len(rc.rejected)} rejected)", flush=True)
+          f"clean through the robust back end {row['robust_clean_cost']:.6g} ({len(rc.rejected)} rejected); "
+          f"clean LM from the chordal initialisation {row['chordal_clean_cost']:.6g}", flush=True)
     for f in fractions:
         graph = PoseGraph.from_g2o(path, config)
         false = set(add_false_loops(graph, f, P.max(0) - P.min(0), seed))

@@ -110,6 +110,14 @@ graph:
   robust_kernel: cauchy
   robust_k: 4.1
   least_squares_start: false
+  # seeding GNC from loops a consistent neighbour vouches for (docs/graph.md); off: on 7-Scenes it
+  # was 3-6 mm worse, on the g2o benchmarks it meets the goals (BENCHMARKS.md, "Robust back end")
+  consistency: false
+  consistency_window: 2
+  consistency_k: 30.0
+  chordal_start: true
+  supported_threshold: 100.0
+  widen_min_neighbours: 2
   reject_weight: 0.5
   max_iterations: 100
   gnc_max_iterations: 30

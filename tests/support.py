@@ -44,3 +44,16 @@ def ramp_rgb(i: int, h: int = 24, w: int = 32) -> np.ndarray:
 
 def write_json(path: Path, obj) -> None:
     path.write_text(json.dumps(obj))
+
+
+def odometry_chain(graph, T_start: np.ndarray, steps: list[np.ndarray], information: np.ndarray) -> None:
+    """Poses 0..len(steps) of a pose graph at the composed odometry, and the odometry edges between them."""
+    from a2s_slam.graph import Edge
+
+    T = T_start
+    for k in range(len(steps) + 1):
+        graph.add_pose(k, T)
+        if k < len(steps):
+            T = T @ steps[k]
+    for k, step in enumerate(steps):
+        graph.add_edge(Edge(k, k + 1, step, information, kind="odometry", robust=False))

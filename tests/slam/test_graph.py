@@ -8,10 +8,19 @@ from pathlib import Path
 import gtsam
 import numpy as np
 import pytest
+from support import odometry_chain
 
 from a2s_slam.geometry import pose_from_quat_trans
-from a2s_slam.graph import (Edge, GraphConfig, PoseGraph, attach_to_keyframes, chi2_quantile, follow_keyframes,
-                            info_from_g2o, info_to_g2o)
+from a2s_slam.graph import (
+    Edge,
+    GraphConfig,
+    PoseGraph,
+    attach_to_keyframes,
+    chi2_quantile,
+    follow_keyframes,
+    info_from_g2o,
+    info_to_g2o,
+)
 
 G2O = Path(__file__).resolve().parents[3] / "shared" / "data" / "posegraph-g2o"
 SIG_R, SIG_T = 0.01, 0.02  # odometry and loop noise (rad, m)
@@ -43,14 +52,7 @@ def synthetic(config: GraphConfig | None = None, seed: int = 0, loops=LOOPS) -> 
     rng = np.random.default_rng(seed)
     gt = truth()
     g = PoseGraph(config)
-    T = gt[0]
-    odo = [noisy(rel(gt[k], gt[k + 1]), rng) for k in range(N - 1)]
-    for k in range(N):
-        g.add_pose(k, T)
-        if k < N - 1:
-            T = T @ odo[k]
-    for k in range(N - 1):
-        g.add_edge(Edge(k, k + 1, odo[k], INFO, kind="odometry", robust=False))
+    odometry_chain(g, gt[0], [noisy(rel(gt[k], gt[k + 1]), rng) for k in range(N - 1)], INFO)
     for i, j in loops:
         g.add_edge(Edge(i, j, noisy(rel(gt[i], gt[j]), rng), INFO, kind="loop", robust=True))
     g.anchor(0)

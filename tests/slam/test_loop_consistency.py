@@ -1,0 +1,111 @@
+"""Pairwise loop consistency and the seeded GNC it feeds: which loops a neighbour vouches for, GNC
+with 30 % false loops on a two-lap synthetic graph, invalid (indefinite) information matrices."""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+from support import odometry_chain
+
+from a2s_slam.geometry import pose_from_quat_trans
+from a2s_slam.graph import Edge, GraphConfig, PoseGraph, psd_information
+from a2s_slam.loop_consistency import loop_support
+
+N = 80  # two laps of 40 poses round a 5 m circle: pose k and k + 40 are the same place
+SIG_R, SIG_T = 0.005, 0.01
+INFO = np.diag([1 / SIG_R**2] * 3 + [1 / SIG_T**2] * 3)
+
+
+def place(k: int) -> np.ndarray:
+    a = 2 * np.pi * (k % 40) / 40
+    return gtsam.Pose3(gtsam.Rot3.Rz(a + np.pi / 2), gtsam.Point3(5 * np.cos(a), 5 * np.sin(a), 0.0)).matrix()
+
+
+def two_laps(false_fraction: float = 0.0, seed: int = 0, config: GraphConfig | None = None):
+    """Odometry along both laps, a true loop from every pose of the second lap to the first, and
+    round(fraction * loops) false loops between random poses (random rotation, metres off)."""
+    rng = np.random.default_rng(seed)
+
+    def noisy(T):
+        return T @ gtsam.Pose3.Expmap(np.r_[rng.normal(0, SIG_R, 3), rng.normal(0, SIG_T, 3)]).matrix()
+
+    g = PoseGraph(config)
+    odometry_chain(g, place(0), [noisy(np.linalg.inv(place(k)) @ place(k + 1)) for k in range(N - 1)], INFO)
+    true = [g.add_edge(Edge(k, k + 40, noisy(np.linalg.inv(place(k)) @ place(k + 40)), INFO)) for k in range(40)]
+    false = []
+    for _ in range(round(false_fraction * len(true))):
+        i, j = sorted(rng.choice(N, 2, replace=False))
+        if j - i < 2:
+            continue
+        q = rng.normal(size=4)
+        wrong = pose_from_quat_trans(q / np.linalg.norm(q), rng.uniform(-5, 5, 3))
+        false.append(g.add_edge(Edge(int(i), int(j), wrong, INFO, kind="false")))
+    g.anchor(0)
+    return g, true, false
+
+
+def test_neighbours_vouch_for_true_loops_only():
+    g, true, false = two_laps(0.3)
+    support = g.loop_support()
+    assert support.pairs >= 10 and support.median_d2 > 0
+    assert set(true) <= support.supported  # every true loop has consistent neighbours (k +- 1, k +- 2)
+    assert not support.supported & set(false)
+
+
+def test_too_few_pairs_support_nothing():
+    g, _, _ = two_laps()
+    odometry = [(e.i, e.j, e.T_ij) for e in g.edges.values() if not e.robust]
+    loops = [(i, e.i, e.j, e.T_ij, e.information) for i, e in g.edges.items() if e.robust][:3]  # 3 pairs
+    assert loop_support(g.initial, odometry, loops).supported == set()
+
+
+SEEDED = GraphConfig(consistency=True)
+
+
+def test_seeded_gnc_rejects_30_percent_false_loops():
+    clean, _, _ = two_laps(0.0)
+    ref = clean.optimize()
+    g, true, false = two_laps(0.3, config=SEEDED)
+    res = g.optimize()
+    assert len(res.supported) >= len(true) and set(res.rejected) == set(false)
+    assert g.cost(res.poses, sorted(clean.edges)) <= 1.001 * clean.cost(ref.poses)
+    assert len(two_laps(0.3)[0].optimize().supported) == 0  # off by default: the plain LM-then-GNC path
+
+
+def test_supported_loops_get_the_wider_bound():
+    """A true loop 10 sigma off in each translation axis that its neighbours still vouch for: kept
+    with the wider bound for supported loops, rejected with the plain bound (supported_threshold=1)."""
+    for widen in (100.0, 1.0):
+        g, true, _ = two_laps(config=GraphConfig(consistency=True, supported_threshold=widen))
+        loop = next(i for i in true if g.edges[i].i == 20)
+        e = g.edges[loop]
+        g.edges[loop] = Edge(e.i, e.j, e.T_ij @ pose_from_quat_trans([0, 0, 0, 1], 10 * SIG_T * np.ones(3)),
+                             e.information)
+        assert g.loop_support().neighbours[loop] >= 2
+        res = g.optimize()
+        assert res.inlier[loop] is (widen > 1), widen
+        assert all(res.inlier[i] for i in true if i != loop)
+
+
+def test_one_huge_false_loop_does_not_stop_gnc_at_its_first_step():
+    """A residual 1e6 x the bound sets GNC's first mu near 0, where every weight is near 0: that
+    must not read as 'all weights binary, done' (it once rejected every loop of cubicle)."""
+    g, true, _ = two_laps(config=SEEDED)
+    huge = g.add_edge(Edge(3, 60, pose_from_quat_trans([0, 0, 0, 1], [4e3, 0, 0]), INFO, kind="false"))
+    res = g.optimize()
+    assert res.rejected == [huge] and all(res.inlier[i] for i in true)
+
+
+def test_indefinite_information_is_repaired_and_reported():
+    info = np.diag([100.0, 100, 10, 10, 1e4, 1e4])
+    info[2, 3] = info[3, 2] = 50.0  # eigenvalues of that block: 60 and -40
+    fixed, changed = psd_information(info)
+    assert changed and np.all(np.linalg.eigvalsh(fixed) > 0)
+    assert np.allclose(np.sort(np.linalg.eigvalsh(fixed)), np.sort(np.abs(np.linalg.eigvalsh(info))))
+    same, unchanged = psd_information(INFO)
+    assert not unchanged and np.array_equal(same, INFO)
+    g = PoseGraph()
+    g.add_pose(0, np.eye(4))
+    g.add_pose(1, np.eye(4))
+    bad = g.add_edge(Edge(0, 1, np.eye(4), info, kind="odometry", robust=False))
+    assert g.repaired == [bad] and np.allclose(g.edges[bad].information, fixed)
