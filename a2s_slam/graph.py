@@ -60,8 +60,8 @@ class GraphConfig(StrictModel):
     # neighbours within consistency_window odometry steps at both ends) set the start of GNC (a robust LM on
     # the odometry and them only) and the residual scale (their median); GNC still decides every
     # robust edge, these included. Used when at least 5 loops are supported. Off by default: on the
-    # g2o benchmarks it meets the goals the plain path misses, but on the 7-Scenes registration it
-    # was 3-6 mm worse in ATE (BENCHMARKS.md, "Robust back end").
+    # g2o benchmarks it meets goals the plain path misses, but on the 7-Scenes registration its
+    # ATE was 4.3 cm against 3.8 cm (BENCHMARKS.md, "Robust back end").
     consistency: bool = False
     consistency_window: int = 2
     consistency_k: float = 30.0

@@ -110,8 +110,8 @@ graph:
   robust_kernel: cauchy
   robust_k: 4.1
   least_squares_start: false
-  # seeding GNC from loops a consistent neighbour vouches for (docs/graph.md); off: on 7-Scenes it
-  # was 3-6 mm worse, on the g2o benchmarks it meets the goals (BENCHMARKS.md, "Robust back end")
+  # seeding GNC from loops a consistent neighbour vouches for (docs/graph.md); off: on 7-Scenes its
+  # ATE was 4.3 cm against 3.8 cm; on the g2o benchmarks it meets more goals (BENCHMARKS.md)
   consistency: false
   consistency_window: 2
   consistency_k: 30.0
