@@ -250,18 +250,21 @@ class PoseGraph:
     def _is_robust(self, id_: int) -> bool:
         return (self.edges[id_] if id_ in self.edges else self.priors[id_]).robust
 
-    def _gauge_priors(self) -> list[int]:
-        """The smallest key of every component (over all edges) that no prior holds."""
-        held = {p.key for p in self.priors.values()}
-        return [min(c) for c in _components(self.initial, self.edges.values()) if not c & held]
+    def _gauge_priors(self, ids: list[int]) -> list[int]:
+        """The smallest key of every component (over the edges among ``ids``) that no prior among them holds."""
+        held = {self.priors[i].key for i in ids if i in self.priors}
+        return [min(c) for c in _components(self.initial, [self.edges[i] for i in ids if i in self.edges])
+                if not c & held]
 
-    def _build(self, robust_kernels: bool, scale: float = 1.0) -> tuple[gtsam.NonlinearFactorGraph, list[int], list[int]]:
-        """Graph of every edge and prior (factor index -> id), plus gauge priors for unanchored components."""
+    def _build(self, robust_kernels: bool, scale: float = 1.0,
+               ids: list[int] | None = None) -> tuple[gtsam.NonlinearFactorGraph, list[int], list[int]]:
+        """Graph of the edges and priors ``ids`` (default: all; factor index -> id), plus gauge priors
+        for the components they leave unanchored."""
         graph = gtsam.NonlinearFactorGraph()
-        ids = sorted(self.edges) + sorted(self.priors)
+        ids = sorted(self.edges) + sorted(self.priors) if ids is None else ids
         for i in ids:
             graph.add(self._factor(i, robust_kernels, scale))
-        gauge = self._gauge_priors()
+        gauge = self._gauge_priors(ids)
         sigma = gtsam.noiseModel.Isotropic.Sigma(6, self.config.anchor_sigma)
         for k in gauge:
             graph.add(gtsam.PriorFactorPose3(k, _pose3(self.initial[k]), sigma))
@@ -292,9 +295,12 @@ class PoseGraph:
         start = {**self.initial, **{k: v for k, v in (initial or {}).items() if k in self.initial}}
         values = self._values(start)
         robust_ids = [i for i in sorted(self.edges) + sorted(self.priors) if self._is_robust(i)]
-        graph, ids, gauge = self._build(robust_kernels=True, scale=self.residual_scale(values, robust_ids))
         support = self.loop_support() if c.consistency and gnc else None
         trusted = sorted(support.supported) if support is not None and len(support.supported) >= 5 else []
+        # the kernel (its width scaled to the residuals at the start) serves step 1 of the plain path;
+        # seeded, GNC takes only this graph's known inliers and gauge priors
+        kernel_scale = 1.0 if trusted else self.residual_scale(values, robust_ids)
+        graph, ids, gauge = self._build(robust_kernels=True, scale=kernel_scale)
         if trusted:
             # 1. Seeded: robust LM on the odometry and the loops a consistent neighbour vouches for.
             estimate, iterations = self._seeded_start(values, trusted)
@@ -302,20 +308,13 @@ class PoseGraph:
                       len(trusted), sum(e.robust for e in self.edges.values()), support.pairs,
                       time.perf_counter() - t0)
         else:
-            # 1. LM with the robust kernel (its width scaled to the residuals at the start).
-            lm = gtsam.LevenbergMarquardtOptimizer(graph, values, self._lm_params())
-            estimate = lm.optimize()
-            iterations = lm.iterations()
+            # 1. LM with the robust kernel, from the initial values and (least_squares_start) from the
+            # plain least-squares solution; the lower robust cost wins.
+            starts = {"the initial values": values}
             if c.least_squares_start and c.robust_kernel != "none" and robust_ids:
-                # 1b. The same robust LM from the plain least-squares solution; keep the lower robust cost.
                 plain, _, _ = self._build(robust_kernels=False)
-                ls = gtsam.LevenbergMarquardtOptimizer(plain, values, self._lm_params()).optimize()
-                other = gtsam.LevenbergMarquardtOptimizer(graph, ls, self._lm_params()).optimize()
-                cost, cost_other = graph.error(estimate), graph.error(other)
-                log.debug("pose graph: robust cost %.6g from the initial values, %.6g from least squares",
-                          cost, cost_other)
-                if cost_other < cost:
-                    estimate = other
+                starts["least squares"] = gtsam.LevenbergMarquardtOptimizer(plain, values, self._lm_params()).optimize()
+            estimate, iterations = self._lowest_robust_cost(graph, starts)
             log.debug("pose graph: robust LM %d iterations, %.1f s", iterations, time.perf_counter() - t0)
         # 2. The inlier threshold: chi2_6(p), times the residual scale at that solution (of the
         # trusted loops when seeded: false loops cannot inflate it).
@@ -338,7 +337,7 @@ class PoseGraph:
                     final.add(graph.at(n) if n >= len(ids) else self._factor(ids[n], False))
             estimate = gtsam.LevenbergMarquardtOptimizer(final, estimate, self._lm_params()).optimize()
         else:
-            d2 = {i: 2.0 * self._factor(i, False).error(estimate) for i in robust_ids}
+            d2 = dict(zip(robust_ids, self._squared_errors(estimate, robust_ids)))
             kernel = self._noise(np.eye(6), True, scale)
             weights = {i: float(kernel.robust().weight(math.sqrt(d2[i]))) if c.robust_kernel != "none" else 1.0
                        for i in robust_ids}
@@ -371,7 +370,7 @@ class PoseGraph:
         the median d^2 of the unsupported ones at ``values`` (over the bound), at least 1."""
         c = self.config
         vouched = set(trusted)
-        d2 = [2.0 * self._factor(i, False).error(values) for i in robust_ids if i not in vouched]
+        d2 = self._squared_errors(values, [i for i in robust_ids if i not in vouched])
         if not d2:
             return c.supported_threshold
         return float(np.clip(0.5 * np.median(d2) / chi2, 1.0, max(c.supported_threshold, 1.0)))
@@ -380,46 +379,46 @@ class PoseGraph:
         """Robust LM on the known inliers and ``trusted`` only, from ``values``, from the least-squares
         solution of the same graph and (``chordal_start``) from its chordal initialisation; the
         lowest robust cost wins. Components of that graph that no prior holds are held at their start."""
-        c = self.config
         chosen = [i for i in sorted(self.edges) + sorted(self.priors) if not self._is_robust(i)] + trusted
-        edges = [self.edges[i] for i in chosen if i in self.edges]
-        held = {self.priors[i].key for i in chosen if i in self.priors}
-        gauge = [min(comp) for comp in _components(self.initial, edges) if not comp & held]
-        sigma = gtsam.noiseModel.Isotropic.Sigma(6, c.anchor_sigma)
-
-        def build(kernels: bool, kernel_scale: float = 1.0) -> gtsam.NonlinearFactorGraph:
-            graph = gtsam.NonlinearFactorGraph()
-            for i in chosen:
-                graph.add(self._factor(i, kernels, kernel_scale))
-            for k in gauge:
-                graph.add(gtsam.PriorFactorPose3(k, _pose3(self.initial[k]), sigma))
-            return graph
-
         # the supported loops are nearly all true: least squares first escapes the poor minima a
         # robust kernel stops in from far-off initial values (cubicle's are all identity); the
         # kernel's width comes from the residuals there
-        plain = build(False)
+        plain, _, _ = self._build(robust_kernels=False, ids=chosen)
         ls = gtsam.LevenbergMarquardtOptimizer(plain, values, self._lm_params()).optimize()
-        graph = build(True, self.residual_scale(ls, trusted, fitted=trusted))
+        graph, _, _ = self._build(robust_kernels=True, scale=self.residual_scale(ls, trusted, fitted=trusted),
+                                  ids=chosen)
         starts = {"the start": values, "least squares": ls}
-        if c.chordal_start:
-            try:
-                chordal = gtsam.InitializePose3.initialize(plain)
-            except RuntimeError as err:  # e.g. a near-degenerate information GTSAM's initialiser cannot take
-                log.debug("pose graph: no chordal initialisation (%s)", str(err).splitlines()[0] if str(err) else err)
-            else:
-                start = gtsam.Values()
-                for k in self.initial:
-                    start.insert(k, chordal.atPose3(k) if chordal.exists(k) else values.atPose3(k))
-                starts["chordal"] = start
-        estimate, best, iterations = None, math.inf, 0
+        if self.config.chordal_start and (chordal := self._chordal(plain, values)) is not None:
+            starts["chordal"] = chordal
+        return self._lowest_robust_cost(graph, starts)
+
+    def _chordal(self, plain: gtsam.NonlinearFactorGraph, fallback: gtsam.Values) -> gtsam.Values | None:
+        """GTSAM's chordal initialisation (InitializePose3) of a Gaussian graph, with ``fallback``'s
+        pose for any key it leaves out; None where GTSAM refuses the graph."""
+        try:
+            chordal = gtsam.InitializePose3.initialize(plain)
+        except RuntimeError as err:  # e.g. a near-degenerate information GTSAM's initialiser cannot take
+            log.debug("pose graph: no chordal initialisation (%s)", str(err).splitlines()[0] if str(err) else err)
+            return None
+        start = gtsam.Values()
+        for k in self.initial:
+            start.insert(k, chordal.atPose3(k) if chordal.exists(k) else fallback.atPose3(k))
+        return start
+
+    def _lowest_robust_cost(self, graph: gtsam.NonlinearFactorGraph,
+                            starts: dict[str, gtsam.Values]) -> tuple[gtsam.Values, int]:
+        """LM on ``graph`` from each start; the lowest cost wins (the first on a tie). Returns it and
+        the LM iterations from the first start (``GraphResult.iterations``)."""
+        estimate, best, iterations = None, math.inf, None
         for name, start in starts.items():
             lm = gtsam.LevenbergMarquardtOptimizer(graph, start, self._lm_params())
             candidate = lm.optimize()
             cost = graph.error(candidate)
-            log.debug("pose graph: seeded robust cost %.6g from %s", cost, name)
+            iterations = lm.iterations() if iterations is None else iterations
+            if len(starts) > 1:
+                log.debug("pose graph: robust cost %.6g from %s", cost, name)
             if cost < best:
-                estimate, best, iterations = candidate, cost, lm.iterations()
+                estimate, best = candidate, cost
         return estimate, iterations
 
     def residual_scale(self, values: gtsam.Values, ids: list[int], fitted: list[int] | None = None) -> float:
@@ -428,7 +427,11 @@ class PoseGraph:
         (default: all), for the redundancy."""
         if not self.config.estimate_scale or len(ids) < 5:
             return 1.0
-        return self._scale_of([2.0 * self._factor(i, False).error(values) for i in ids], fitted)
+        return self._scale_of(self._squared_errors(values, ids), fitted)
+
+    def _squared_errors(self, values: gtsam.Values, ids: list[int]) -> list[float]:
+        """Squared Mahalanobis error d^2 (twice GTSAM's factor error) of each edge or prior ``ids`` at ``values``."""
+        return [2.0 * self._factor(i, False).error(values) for i in ids]
 
     def _scale_of(self, d2, fitted: list[int] | None = None) -> float:
         """s = median d^2 / (median of chi2_6 * redundancy), at least ``min_scale``.
@@ -559,7 +562,7 @@ class PoseGraph:
         estimate = self._isam.calculateEstimate()
         poses = {k: estimate.atPose3(k).matrix() for k in self.initial}
         robust = [i for i in self._isam_done if self._is_robust(i)]
-        d2 = {i: 2.0 * self._factor(i, False).error(estimate) for i in robust}
+        d2 = dict(zip(robust, self._squared_errors(estimate, robust)))
         scale = self.residual_scale(estimate, robust)
         inlier = {i: d2[i] <= scale * chi2_quantile(self.config.inlier_chi2_prob) for i in robust}
         return GraphResult(poses=poses, inlier=inlier, weights={i: float(inlier[i]) for i in robust},

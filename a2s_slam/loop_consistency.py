@@ -23,11 +23,15 @@ from scipy.spatial.transform import Rotation
 
 @dataclass
 class LoopSupport:
-    supported: set[int]  # ids of loops with at least one consistent neighbour
     pairs: int  # neighbour pairs tested
     consistent_pairs: int
     median_d2: float  # median cycle error over the pairs (the test's unit)
     neighbours: dict[int, int] = field(default_factory=dict)  # supported id -> its consistent neighbours
+
+    @property
+    def supported(self) -> set[int]:
+        """Ids of the loops with at least one consistent neighbour."""
+        return set(self.neighbours)
 
 
 def odometry_chains(keys, edges) -> tuple[dict[int, np.ndarray], dict[int, int], dict[int, int]]:
@@ -87,12 +91,10 @@ def loop_support(keys, odometry, loops, window: int = 2, k: float = 30.0, min_pa
                         first.append(n)
                         second.append(m)
     if len(first) < min_pairs:  # the median of a handful of pairs says nothing about the noise
-        return LoopSupport(set(), len(first), 0, float("nan"), {})
+        return LoopSupport(len(first), 0, float("nan"))
     n1, n2 = np.array(first), np.array(second)
-    A, B = np.array(a), np.array(b)
-    P = {k_: pose[k_] for k_ in set(a) | set(b)}
-    Pa1, Pa2 = np.stack([P[x] for x in A[n1]]), np.stack([P[x] for x in A[n2]])
-    Pb1, Pb2 = np.stack([P[x] for x in B[n1]]), np.stack([P[x] for x in B[n2]])
+    Pa1, Pa2 = np.stack([pose[a[n]] for n in first]), np.stack([pose[a[n]] for n in second])
+    Pb1, Pb2 = np.stack([pose[b[n]] for n in first]), np.stack([pose[b[n]] for n in second])
     Zs, infos = np.stack(Z), np.stack(info)
     # loop 2 as loop 1 predicts it: inv(P_a2) P_a1 Z1 inv(P_b1) P_b2; the error in loop 2's frame
     predicted = np.linalg.inv(Pa2) @ Pa1 @ Zs[n1] @ np.linalg.inv(Pb1) @ Pb2
@@ -104,5 +106,4 @@ def loop_support(keys, odometry, loops, window: int = 2, k: float = 30.0, min_pa
     median = float(np.median(d2))
     ok = d2 <= max(k * median, 1e-12)  # a noise-free graph has median 0
     neighbours = Counter(ids[n] for n in np.concatenate([n1[ok], n2[ok]]))
-    supported = set(neighbours)
-    return LoopSupport(supported, len(d2), int(ok.sum()), median, dict(neighbours))
+    return LoopSupport(len(d2), int(ok.sum()), median, dict(neighbours))

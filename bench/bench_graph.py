@@ -64,9 +64,8 @@ def add_false_loops(graph: PoseGraph, fraction: float, extent: np.ndarray, seed:
 def chordal_lm_cost(graph: PoseGraph) -> float:
     """Cost of plain LM on every edge from GTSAM's chordal initialisation (nan if GTSAM refuses it)."""
     factors, _, _ = graph._build(robust_kernels=False)
-    try:
-        start = gtsam.InitializePose3.initialize(factors)
-    except RuntimeError:
+    start = graph._chordal(factors, graph._values(graph.initial))
+    if start is None:
         return float("nan")
     estimate = gtsam.LevenbergMarquardtOptimizer(factors, start, graph._lm_params()).optimize()
     return graph.cost({k: estimate.atPose3(k).matrix() for k in graph.initial})
