@@ -22,9 +22,9 @@ class DataConfig(StrictModel):
     root: str | None = Field(None, description="dataset folder (eth-ucy, dog; default ../shared/data/...) or, for "
                              "synthetic, a world written by a2s-synth (default: simulated, no rendering)")
     scene: Literal["eth", "hotel", "univ", "zara1", "zara2"] = Field("eth", description="eth-ucy: the left-out scene")
-    videos: int = Field(40, ge=2, description="synthetic: simulated agent videos")
+    videos: int = Field(200, ge=2, description="synthetic: simulated agent videos")
     frames: int = Field(600, ge=10, description="synthetic: frames per simulated video")
-    days: int = Field(10, ge=1, description="synthetic: days (the furniture moves between days)")
+    days: int = Field(50, ge=1, description="synthetic: days (the furniture moves between days)")
     world_seed: int = Field(1, description="synthetic: the simulated world's seed")
     test_videos: int = Field(8, ge=1, description="synthetic: the last videos, held out for evaluation")
     test_fraction: float = Field(0.25, gt=0, lt=1, description="dog: the end of each clip held out")
@@ -42,6 +42,8 @@ class ModelConfig(StrictModel):
     use_past: bool = True  # ω_p
     frame: Literal["ego", "world"] = "ego"
     code_dim: int = Field(64, ge=4)
+    shared_codes: bool = Field(True, description="one set of ω encoders for every stage (False: each stage, "
+                               "goal, path and body, has its own)")
     goal_hidden: int = Field(128, ge=16)
     unet_base: int = Field(32, ge=8)
     unet_levels: int = Field(2, ge=1, le=4)
@@ -62,7 +64,7 @@ class DiffusionConfig(StrictModel):
 
 
 class TrainConfig(StrictModel):
-    steps: int = Field(2000, ge=1)
+    steps: int = Field(4000, ge=1)
     batch: int = Field(64, ge=1)
     lr: float = Field(1e-3, gt=0)
     seed: int = 0

@@ -77,13 +77,19 @@ def sample_method(method, w: Windows, idx: np.ndarray, batches, k: int, generato
     return {key: np.concatenate(v) for key, v in out.items()}
 
 
+def evaluated_windows(n: int, max_windows: int | None) -> np.ndarray:
+    """The windows a table evaluates: all ``n``, or ``max_windows`` of them evenly spaced."""
+    idx = np.arange(n)
+    if max_windows is not None and n > max_windows:
+        idx = idx[np.linspace(0, n - 1, max_windows).round().astype(int)]
+    return idx
+
+
 def evaluate(method, w: Windows, batches, k: int = 16, trials: int = 12, max_windows: int | None = None,
              control: str | None = None, seed: int = 0, **opts) -> dict:
     """minADE of each metric (and minFDE as "final"): per trial the mean over windows; returned as mean
     and std over trials."""
-    idx = np.arange(len(w))
-    if max_windows is not None and len(idx) > max_windows:
-        idx = idx[np.linspace(0, len(idx) - 1, max_windows).round().astype(int)]
+    idx = evaluated_windows(len(w), max_windows)
     per_trial = {m: [] for m in (*METRICS, "final")}
     for trial in range(trials):
         gen = torch.Generator().manual_seed(seed + 1000 * trial)

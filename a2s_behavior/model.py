@@ -66,8 +66,12 @@ class BehaviorModel(nn.Module):
         self.register_buffer("body_keep", torch.as_tensor(np.nonzero(np.asarray(stats["body_std"]) > 1e-4)[0]))
         self.norm = nn.ModuleDict({k: Normalizer(stats[f"{k}_mean"], stats[f"{k}_std"])
                                    for k in ("goal", "path", "body", "past", "observer")})
-        self.codes = Codes(cfg, int(stats["past_size"]), int(stats["observer_size"]), int(stats["scene_channels"]))
-        c, F, D = self.codes.dim, self.future, len(self.body_keep)
+        F, D = self.future, len(self.body_keep)
+        make = lambda: Codes(cfg, int(stats["past_size"]), int(stats["observer_size"]), int(stats["scene_channels"]))
+        stages = ("joint",) if self.method == "one_stage" else ("goal", "path", "body") if D else ("goal", "path")
+        self.codes = make() if m.shared_codes else None
+        self.stage_codes = None if m.shared_codes else nn.ModuleDict({s: make() for s in stages})
+        c = (self.codes or self.stage_codes[stages[0]]).dim
         unet = {"base": m.unet_base, "levels": m.unet_levels}
         if self.method == "hierarchical":
             self.goal_net = GoalDenoiser(3, c, hidden=m.goal_hidden)
@@ -100,26 +104,41 @@ class BehaviorModel(nn.Module):
             out["body"] = out["body"][..., self.body_keep]
         return out
 
+    def conditions(self, b: dict, repeat: int = 1):
+        """stage -> ω of a prepared batch (goal, path, body; joint for the 1-stage model), each row
+        repeated ``repeat`` times: the shared codes computed once, or each stage's own."""
+        done = {}
+
+        def cond(stage: str) -> torch.Tensor:
+            key = "shared" if self.codes is not None else stage
+            if key not in done:
+                c = self.codes(b) if self.codes is not None else self.stage_codes[stage](b)
+                done[key] = c.repeat_interleave(repeat, 0) if repeat > 1 else c
+            return done[key]
+        return cond
+
     # ------------------------------------------------------------------ training
 
     def loss(self, batch: dict) -> dict:
         b = self.prepare(batch)
-        cond = self.codes(b)
+        cond = self.conditions(b)
         drop = self.cfg.diffusion.cond_drop
         if self.method == "hierarchical":
             goal_ctl = b["goal"][:, None].expand(-1, self.future, -1)
-            out = {"goal": self.diffusion.loss(self.goal_net, b["goal"], drop_prob=drop, cond=cond),
-                   "path": self.diffusion.loss(self.path_net, b["path"], drop_prob=drop, cond=cond, control=goal_ctl)}
+            out = {"goal": self.diffusion.loss(self.goal_net, b["goal"], drop_prob=drop, cond=cond("goal")),
+                   "path": self.diffusion.loss(self.path_net, b["path"], drop_prob=drop, cond=cond("path"),
+                                               control=goal_ctl)}
             if self.body_net is not None:
-                out["body"] = self.diffusion.loss(self.body_net, b["body"], drop_prob=drop, cond=cond, control=b["path"])
+                out["body"] = self.diffusion.loss(self.body_net, b["body"], drop_prob=drop, cond=cond("body"),
+                                                  control=b["path"])
             return out
         if self.method == "one_stage":
             x0 = torch.cat([b["path"], b["body"]], -1)
-            return {"joint": self.diffusion.loss(self.joint_net, x0, drop_prob=drop, cond=cond, control=None)}
-        out = {"goal": _nll(self.goal_net(cond), b["goal"]),
-               "path": _nll(self.path_net(torch.cat([cond, b["goal"]], -1)), b["path"].flatten(1))}
+            return {"joint": self.diffusion.loss(self.joint_net, x0, drop_prob=drop, cond=cond("joint"), control=None)}
+        out = {"goal": _nll(self.goal_net(cond("goal")), b["goal"]),
+               "path": _nll(self.path_net(torch.cat([cond("path"), b["goal"]], -1)), b["path"].flatten(1))}
         if self.body_net is not None:
-            out["body"] = _nll(self.body_net(torch.cat([cond, b["path"].flatten(1)], -1)), b["body"].flatten(1))
+            out["body"] = _nll(self.body_net(torch.cat([cond("body"), b["path"].flatten(1)], -1)), b["body"].flatten(1))
         return out
 
     # ------------------------------------------------------------------ sampling
@@ -134,28 +153,29 @@ class BehaviorModel(nn.Module):
                 "ddim_steps": ddim_steps or d.ddim_steps, "generator": generator, "clip": d.clip_x0}
         b = self.prepare(batch)
         B, F, D = len(b["past"]), self.future, len(self.body_keep)
-        cond = self.codes(b).repeat_interleave(k, 0)
+        cond = self.conditions(b, k)
         rep = lambda x: x.repeat_interleave(k, 0)
         n_goal = rep(self.norm["goal"](goal)) if goal is not None else None
         n_path = rep(self.norm["path"](path)) if path is not None else None
         if self.method == "one_stage":
-            x = self.diffusion.sample(self.joint_net, (B * k, F, 5 + D), cond=cond, control=None, **opts)
+            x = self.diffusion.sample(self.joint_net, (B * k, F, 5 + D), cond=cond("joint"), control=None, **opts)
             n_path, n_body = x[..., :5], x[..., 5:]
         elif self.method == "hierarchical":
             if n_path is None and n_goal is None:
-                n_goal = self.diffusion.sample(self.goal_net, (B * k, 3), cond=cond, **{**opts, "method": d.goal_sampler})
+                n_goal = self.diffusion.sample(self.goal_net, (B * k, 3), cond=cond("goal"),
+                                               **{**opts, "method": d.goal_sampler})
             if n_path is None:
                 ctl = n_goal[:, None].expand(-1, F, -1)
-                n_path = self.diffusion.sample(self.path_net, (B * k, F, 5), cond=cond, control=ctl, **opts)
-            n_body = (self.diffusion.sample(self.body_net, (B * k, F, D), cond=cond, control=n_path, **opts)
+                n_path = self.diffusion.sample(self.path_net, (B * k, F, 5), cond=cond("path"), control=ctl, **opts)
+            n_body = (self.diffusion.sample(self.body_net, (B * k, F, D), cond=cond("body"), control=n_path, **opts)
                       if self.body_net is not None else n_path.new_zeros(B * k, F, 0))
         else:  # gaussian
             if n_path is None and n_goal is None:
-                n_goal = _draw(self.goal_net(cond), generator)
+                n_goal = _draw(self.goal_net(cond("goal")), generator)
             if n_path is None:
-                n_path = _draw(self.path_net(torch.cat([cond, n_goal], -1)), generator).view(B * k, F, 5)
-            n_body = (_draw(self.body_net(torch.cat([cond, n_path.flatten(1)], -1)), generator).view(B * k, F, D)
-                      if self.body_net is not None else n_path.new_zeros(B * k, F, 0))
+                n_path = _draw(self.path_net(torch.cat([cond("path"), n_goal], -1)), generator).view(B * k, F, 5)
+            n_body = (_draw(self.body_net(torch.cat([cond("body"), n_path.flatten(1)], -1)), generator)
+                      .view(B * k, F, D) if self.body_net is not None else n_path.new_zeros(B * k, F, 0))
         p = self.norm["path"].inverse(n_path)
         if goal is not None:
             g = rep(goal)

@@ -6,6 +6,7 @@ models with the named config and writes bench/results/behavior_<part>[-TAG].json
     python bench/bench_behavior.py eth-ucy [--scenes eth,hotel,univ,zara1,zara2] [--set ...]
     python bench/bench_behavior.py dog [--methods ours,gaussian,one_stage] [--set ...]
     python bench/bench_behavior.py speed [--checkpoint bench/work/behavior-synthetic/ours]
+    python bench/bench_behavior.py oracle [--trials 3]   # the synthetic table's bound: the simulator itself
 """
 
 from __future__ import annotations
@@ -25,9 +26,20 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 os.chdir(ROOT)
 from a2s_behavior import datasets
+from a2s_behavior.adapters import synthetic
 from a2s_behavior.cli import fit, table, test_windows
 from a2s_behavior.config import BehaviorConfig, variant
-from a2s_behavior.evaluate import evaluate, evaluate_row
+from a2s_behavior.data import heading_of
+from a2s_behavior.encode import to_frame
+from a2s_behavior.evaluate import (
+    evaluate,
+    evaluate_row,
+    evaluated_windows,
+    final_error,
+    goal_error,
+    orientation_error,
+    path_error,
+)
 from a2s_behavior.train import Batches, load
 from a2s_slam.config import load_config
 from a2s_slam.log import setup_logging
@@ -115,17 +127,52 @@ def speed(args, cfg):
     return out
 
 
+def oracle(args, cfg):
+    """The synthetic table's windows predicted by the simulator itself: its full state (hidden timers
+    and plans included) rolled forward K times with fresh randomness; no learned model can do better
+    on average. Goal, path and orientation minADE (the body is not rolled out)."""
+    d, e = cfg.data, cfg.eval
+    _, test = datasets.load_split(cfg.data)
+    w = test_windows(cfg, test)
+    idx = evaluated_windows(len(w), e.max_windows)
+    first = d.videos - d.test_videos  # index of the first test video among the world's agent videos
+    starts = {}
+    for i in idx:
+        starts.setdefault(first + int(w.motion[i]), []).append(int(w.frame[i]))
+    per_trial = {m: [] for m in ("goal", "path", "orientation", "final")}
+    t0 = time.time()
+    for trial in range(args.trials):
+        rolls = synthetic.oracle_futures(starts, e.k, d.future, d.videos, d.frames, seed=d.world_seed,
+                                         days=d.days, fps=d.fps, rollout_seed=trial)
+        world = np.stack([rolls[(first + int(w.motion[i]), int(w.frame[i]))] for i in idx])  # (N, K, F, 3)
+        xyz = np.concatenate([world[..., :2], np.zeros(world.shape[:-1] + (1,))], -1)
+        T = w.T_world_ego[idx]
+        ego = to_frame(T, xyz.reshape(len(idx), -1, 3)).reshape(xyz.shape)
+        yaw = world[..., 2] - heading_of(T)[:, None, None]
+        path = np.concatenate([ego, np.cos(yaw)[..., None], np.sin(yaw)[..., None]], -1)
+        truth = w.path[idx]
+        per_trial["goal"].append(goal_error(path[:, :, -1, :3], w.goal[idx]).mean())
+        per_trial["path"].append(path_error(path, truth).mean())
+        per_trial["final"].append(final_error(path, truth).mean())
+        per_trial["orientation"].append(orientation_error(path, truth).mean())
+        print(f"trial {trial}: " + ", ".join(f"{m} {v[-1]:.3f}" for m, v in per_trial.items()), flush=True)
+    return {"config": cfg.model_dump(mode="json"), "seconds": time.time() - t0, "oracle": {
+        m: {"mean": float(np.mean(v)), "std": float(np.std(v))} for m, v in per_trial.items()} | {
+        "windows": len(idx), "k": e.k, "trials": args.trials}}
+
+
 def _tag(args) -> str:
     return f"-{args.tag}" if args.tag else ""
 
 
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("part", choices=["synthetic", "eth-ucy", "dog", "speed"])
+    p.add_argument("part", choices=["synthetic", "eth-ucy", "dog", "speed", "oracle"])
     p.add_argument("--methods", default="ours,location_prior,gaussian,one_stage,no_observer,no_scene,world_frame")
     p.add_argument("--scenes", default="eth,hotel,univ,zara1,zara2")
     p.add_argument("--checkpoint", type=Path, default=WORK / "behavior-synthetic" / "ours")
     p.add_argument("--repeats", type=int, default=10)
+    p.add_argument("--trials", type=int, default=3, help="oracle: trials (each K rollouts per window)")
     p.add_argument("--set", action="append", default=[], dest="overrides")
     p.add_argument("--tag", default="")
     p.add_argument("--threads", type=int, default=2, help="torch threads (1 runs small models as fast, and two "
@@ -134,12 +181,13 @@ def main():
     setup_logging()
     torch.set_num_threads(args.threads)
     config = {"synthetic": "behavior.yaml", "eth-ucy": "behavior-eth-ucy.yaml", "dog": "behavior-dog.yaml",
-              "speed": "behavior.yaml"}[args.part]
+              "speed": "behavior.yaml", "oracle": "behavior.yaml"}[args.part]
     cfg = load_config(BehaviorConfig, ROOT / "configs" / config, args.overrides)
     if args.part == "dog" and args.methods == p.get_default("methods"):
         args.methods = "ours,gaussian,one_stage"
     t0 = time.time()
-    result = {"synthetic": table_part, "eth-ucy": eth_ucy, "dog": table_part, "speed": speed}[args.part](args, cfg)
+    result = {"synthetic": table_part, "eth-ucy": eth_ucy, "dog": table_part, "speed": speed,
+              "oracle": oracle}[args.part](args, cfg)
     result.update(machine=machine(), wall_s=time.time() - t0, command=" ".join(sys.argv))
     RESULTS.mkdir(parents=True, exist_ok=True)
     path = RESULTS / f"behavior_{args.part}{_tag(args)}.json"

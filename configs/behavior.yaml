@@ -13,9 +13,9 @@ data:
   crop_voxel: 0.2
   root: null
   scene: eth
-  videos: 40
+  videos: 200
   frames: 600
-  days: 10
+  days: 50
   world_seed: 1
   test_videos: 8
   test_fraction: 0.25
@@ -28,6 +28,7 @@ model:
   use_past: true
   frame: ego
   code_dim: 64
+  shared_codes: true
   goal_hidden: 128
   unet_base: 32
   unet_levels: 2
@@ -41,7 +42,7 @@ diffusion:
   ddim_steps: 10
   clip_x0: 5.0
 train:
-  steps: 2000
+  steps: 4000
   batch: 64
   lr: 0.001
   seed: 0

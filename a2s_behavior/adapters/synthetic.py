@@ -5,6 +5,7 @@ walls as occupied cells; the observer is the phone's camera."""
 
 from __future__ import annotations
 
+import copy
 import json
 from pathlib import Path
 
@@ -73,20 +74,56 @@ def read_world(folder: str | Path) -> list[Motion]:
     return out
 
 
+def _world(videos: int, frames: int, seed: int, days: int | None, agent: str, fps: float):
+    preset = get_preset("demo", videos=videos, frames=frames, days=days or max(1, videos // 2), agent=agent, fps=fps)
+    base = home.base_layout()
+    body = agent_mod.make_body(agent)
+    for v in generate.plan_videos(preset)[1:]:
+        yield v, generate.Scene.build(home.day_layout(base, v.day, generate.rng_for(seed, 1, v.day)), body), body
+
+
 def simulate_world(videos: int, frames: int, seed: int = 0, days: int | None = None, agent: str = "cat",
                    fps: float = 10.0) -> list[Motion]:
     """``videos`` agent videos of ``frames`` frames over ``days`` days (furniture moves between days),
     simulated exactly as ``a2s-synth`` does (same policy, observer and bones; same seed, same tracks
     as the rendered world's) but without rendering: ~0.5 ms per frame."""
-    preset = get_preset("demo", videos=videos, frames=frames, days=days or max(1, videos // 2), agent=agent, fps=fps)
-    base = home.base_layout()
-    body = agent_mod.make_body(agent)
     out = []
-    for v in generate.plan_videos(preset)[1:]:
-        scene = generate.Scene.build(home.day_layout(base, v.day, generate.rng_for(seed, 1, v.day)), body)
+    for v, scene, body in _world(videos, frames, seed, days, agent, fps):
         track = generate.simulate(v, scene, body, fps, generate.rng_for(seed, 2, v.index))
         prims = primitive_table(scene.prims)
         gt = {"has_agent": True, "T_world_cam": track["T_world_cam"], "timestamps": np.arange(v.frames) / fps,
               "T_world_agent": track["T_world_agent"], "T_world_bones": track["T_world_bones"], **prims}
         out.append(motion_from_ground_truth(gt, v.name, f"synthetic seed {seed} {v.name}"))
+    return out
+
+
+def oracle_futures(starts: dict[int, list[int]], k: int, future: int, videos: int, frames: int, seed: int = 0,
+                   days: int | None = None, agent: str = "cat", fps: float = 10.0, rollout_seed: int | None = 0) -> dict:
+    """What the simulator itself predicts: for agent video ``i`` (0-based, as ``simulate_world`` orders
+    them) and each frame t of ``starts[i]``, the simulation's full state after frame t (policy and
+    observer, hidden timers and plans included) rolled forward ``future`` frames ``k`` times with fresh
+    randomness (``rollout_seed``; None keeps the simulation's own, which replays what happened).
+    {(i, t): (k, future, 3) world x, y, yaw}: the best any predictor could do."""
+    out = {}
+    for i, (v, scene, body) in enumerate(_world(videos, frames, seed, days, agent, fps)):
+        wanted = set(starts.get(i, ()))
+        if not wanted:
+            continue
+        states = {}
+
+        def keep(t, pol, obs, states=states, wanted=wanted):
+            if t in wanted:
+                states[t] = copy.deepcopy((pol, obs))
+
+        generate.simulate(v, scene, body, fps, generate.rng_for(seed, 2, v.index), on_step=keep)
+        for t, state in states.items():
+            rolls = np.zeros((k, future, 3))
+            for j in range(k):
+                pol, obs = copy.deepcopy(state)
+                if rollout_seed is not None:
+                    pol.rng = obs.rng = np.random.default_rng([rollout_seed, i, t, j])
+                for s in range(future):
+                    generate.step_world((t + 1 + s) / fps, pol, obs)
+                    rolls[j, s] = (*pol.state.xy, pol.state.yaw)
+            out[(i, t)] = rolls
     return out

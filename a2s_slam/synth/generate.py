@@ -110,12 +110,9 @@ class Scene:
                    home.places(layout, free_agent, grid))
 
 
-def simulate(v: VideoPlan, scene: Scene, body, fps: float, rng: np.random.Generator) -> dict:
-    """Camera, observer and (for agent videos) the agent's root, bones and policy labels per frame."""
-    dt = 1.0 / fps
-    if v.walkthrough:
-        T_cam, obs_xy = observer.walkthrough(scene.grid, scene.free_observer, rng, v.frames, dt)
-        return {"T_world_cam": T_cam, "observer_xy": obs_xy, "observer_mode": np.full(v.frames, 3, np.int8)}
+def start_agent_video(scene: Scene, body, rng: np.random.Generator, dt: float):
+    """The policy and the observer at the start of an agent video: the observer 1.8-3.5 m from the
+    agent, facing it."""
     pol = policy.Policy(body, scene.grid, scene.free_agent, scene.places, rng, dt=dt)
     rows, cols = np.nonzero(scene.free_observer)
     cells = scene.grid.centre_of(rows, cols)
@@ -123,18 +120,35 @@ def simulate(v: VideoPlan, scene: Scene, body, fps: float, rng: np.random.Genera
     start = cells[rng.choice(np.nonzero((d > 1.8) & (d < 3.5))[0])] if ((d > 1.8) & (d < 3.5)).any() else cells[0]
     obs = observer.Observer(scene.grid, scene.free_observer, rng, start, dt)
     obs.yaw = float(np.arctan2(*(pol.state.xy - start)[::-1]))  # the video starts on the agent
+    return pol, obs
+
+
+def step_world(t: float, pol: policy.Policy, obs: observer.Observer):
+    """One step: the observer moves and looks, then the agent reacts; (T_world_cam, the policy's labels)."""
+    T_cam = obs.step(t, pol.state.xy)
+    return T_cam, pol.step(t, obs.xy, obs.vel)
+
+
+def simulate(v: VideoPlan, scene: Scene, body, fps: float, rng: np.random.Generator, on_step=None) -> dict:
+    """Camera, observer and (for agent videos) the agent's root, bones and policy labels per frame.
+    ``on_step(i, policy, observer)``, if given, sees the simulation's state after each frame i."""
+    dt = 1.0 / fps
+    if v.walkthrough:
+        T_cam, obs_xy = observer.walkthrough(scene.grid, scene.free_observer, rng, v.frames, dt)
+        return {"T_world_cam": T_cam, "observer_xy": obs_xy, "observer_mode": np.full(v.frames, 3, np.int8)}
+    pol, obs = start_agent_video(scene, body, rng, dt)
     keys = ("T_world_cam", "observer_xy", "observer_mode", "T_world_agent", "T_world_bones",
             "mode", "goal", "goal_xy", "since_visit", "pose_weights")
     track = {k: [] for k in keys}
     for i in range(v.frames):
-        t = i * dt
-        T_cam = obs.step(t, pol.state.xy)  # the observer moves and looks
-        lab = pol.step(t, obs.xy, obs.vel)  # the agent reacts and moves
+        T_cam, lab = step_world(i * dt, pol, obs)
         T_agent = pose(rot_z(pol.state.yaw), (*pol.state.xy, 0.0))
         p = pol.state.pose
         for k, val in zip(keys, (T_cam, obs.xy.copy(), obs.mode, T_agent, agent_mod.pose_bones(body, T_agent, p),
                                  lab.mode, lab.goal, lab.goal_xy, lab.since_visit, (p.sit, p.lie, p.eat))):
             track[k].append(val)
+        if on_step is not None:
+            on_step(i, pol, obs)
     return {k: np.asarray(val) for k, val in track.items()}
 
 

@@ -250,3 +250,22 @@ def test_dog_malformed_file(tmp_path):
     f.write_text(",".join(["0.1"] * 81) + "\n" + ",".join(["0.1"] * 80) + "\n")
     with pytest.raises(MotionError, match=r"dog_bad_joint_pos.txt, line 2: 80 values"):
         dog_mocap.read_clip(f)
+
+
+def test_synthetic_oracle_replays_the_truth_and_branches_from_it():
+    from a2s_behavior.adapters.synthetic import oracle_futures, simulate_world
+
+    motions = simulate_world(2, 300, seed=3, days=1)
+    truth = motions[1].T_world_agent[:, :2, 3]
+    future = 40
+    starts = {1: list(range(9, 300 - future, 20))}
+    replay = oracle_futures(starts, 1, future, 2, 300, seed=3, days=1, rollout_seed=None)
+    branched = oracle_futures(starts, 4, future, 2, 300, seed=3, days=1, rollout_seed=0)
+    spread = []
+    for t in starts[1]:
+        np.testing.assert_allclose(replay[(1, t)][0, :, :2], truth[t + 1:t + 1 + future], atol=1e-12)
+        b = branched[(1, t)][..., :2]
+        assert (np.linalg.norm(b[:, 0] - truth[t], axis=1) < 0.3).all()  # one 0.1 s step from the true state
+        spread.append(np.linalg.norm(b[1:, -1] - b[:1, -1], axis=-1).max())
+    # fresh randomness: where the agent decides something, the rollouts part from each other
+    assert max(spread) > 0.3, spread

@@ -94,3 +94,21 @@ def test_every_table_row_trains_and_samples(setup, tmp_path, name):
     r = evaluate(m, w, Batches(w, spec, c.model.use_scene), k=2, trials=2)
     assert all(np.isfinite(r[k]["mean"]) for k in ("goal", "path", "orientation", "body"))
     assert r["goal"]["std"] >= 0
+
+
+@pytest.mark.parametrize("method", ["hierarchical", "gaussian", "one_stage"])
+def test_per_stage_codes_are_separate_encoders(setup, tmp_path, method):
+    _cfg, w, _, _ = setup
+    tiny = {**TINY, "train": {**TINY["train"], "steps": 5}}
+    own = train(BehaviorConfig.model_validate({**tiny, "model": {**tiny["model"], "method": method,
+                                                                    "shared_codes": False}}), w, tmp_path / "own")
+    shared = train(BehaviorConfig.model_validate({**tiny, "model": {**tiny["model"], "method": method}}), w,
+                   tmp_path / "shared")
+    stages = {"one_stage": ["joint"]}.get(method, ["goal", "path", "body"])
+    assert shared.stage_codes is None and own.codes is None and sorted(own.stage_codes) == sorted(stages)
+    n = lambda m: sum(p.numel() for p in m.parameters())
+    codes = sum(p.numel() for p in shared.codes.parameters())
+    assert n(own) == n(shared) + (len(stages) - 1) * codes
+    spec = own.cfg.data.spec()
+    r = evaluate(load(tmp_path / "own" / "checkpoint.pt"), w, Batches(w, spec, True), k=2, trials=1)
+    assert all(np.isfinite(r[k]["mean"]) for k in ("goal", "path", "orientation", "body"))
