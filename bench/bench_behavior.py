@@ -29,8 +29,7 @@ from a2s_behavior import datasets
 from a2s_behavior.adapters import synthetic
 from a2s_behavior.cli import fit, table, test_windows
 from a2s_behavior.config import BehaviorConfig, variant
-from a2s_behavior.data import heading_of
-from a2s_behavior.encode import to_frame
+from a2s_behavior.encode import heading_in, to_frame
 from a2s_behavior.evaluate import (
     evaluate,
     evaluate_row,
@@ -136,20 +135,21 @@ def oracle(args, cfg):
     w = test_windows(cfg, test)
     idx = evaluated_windows(len(w), e.max_windows)
     first = d.videos - d.test_videos  # index of the first test video among the world's agent videos
+    keys = [(first + int(w.motion[i]), int(w.frame[i])) for i in idx]
     starts = {}
-    for i in idx:
-        starts.setdefault(first + int(w.motion[i]), []).append(int(w.frame[i]))
+    for video, t in keys:
+        starts.setdefault(video, []).append(t)
     per_trial = {m: [] for m in ("goal", "path", "orientation", "final")}
     t0 = time.time()
     for trial in range(args.trials):
         rolls = synthetic.oracle_futures(starts, e.k, d.future, d.videos, d.frames, seed=d.world_seed,
                                          days=d.days, fps=d.fps, rollout_seed=trial)
-        world = np.stack([rolls[(first + int(w.motion[i]), int(w.frame[i]))] for i in idx])  # (N, K, F, 3)
-        xyz = np.concatenate([world[..., :2], np.zeros(world.shape[:-1] + (1,))], -1)
+        world = np.stack([rolls[key] for key in keys])  # (N, K, F, 3): x, y, yaw
+        N, K, F = world.shape[:3]
+        xyz = np.concatenate([world[..., :2], np.zeros((N, K, F, 1))], -1)
         T = w.T_world_ego[idx]
-        ego = to_frame(T, xyz.reshape(len(idx), -1, 3)).reshape(xyz.shape)
-        yaw = world[..., 2] - heading_of(T)[:, None, None]
-        path = np.concatenate([ego, np.cos(yaw)[..., None], np.sin(yaw)[..., None]], -1)
+        ego = to_frame(T, xyz.reshape(N, -1, 3)).reshape(xyz.shape)
+        path = np.concatenate([ego, heading_in(T, world[..., 2].reshape(N, -1)).reshape(N, K, F, 2)], -1)
         truth = w.path[idx]
         per_trial["goal"].append(goal_error(path[:, :, -1, :3], w.goal[idx]).mean())
         per_trial["path"].append(path_error(path, truth).mean())

@@ -74,12 +74,14 @@ def read_world(folder: str | Path) -> list[Motion]:
     return out
 
 
-def _world(videos: int, frames: int, seed: int, days: int | None, agent: str, fps: float):
+def _world(videos: int, frames: int, seed: int, days: int | None, agent: str, fps: float, only=None):
+    """(index, plan, scene, body) of each agent video (of those in ``only``, if given)."""
     preset = get_preset("demo", videos=videos, frames=frames, days=days or max(1, videos // 2), agent=agent, fps=fps)
     base = home.base_layout()
     body = agent_mod.make_body(agent)
-    for v in generate.plan_videos(preset)[1:]:
-        yield v, generate.Scene.build(home.day_layout(base, v.day, generate.rng_for(seed, 1, v.day)), body), body
+    for i, v in enumerate(generate.plan_videos(preset)[1:]):
+        if only is None or i in only:
+            yield i, v, generate.Scene.build(home.day_layout(base, v.day, generate.rng_for(seed, 1, v.day)), body), body
 
 
 def simulate_world(videos: int, frames: int, seed: int = 0, days: int | None = None, agent: str = "cat",
@@ -88,7 +90,7 @@ def simulate_world(videos: int, frames: int, seed: int = 0, days: int | None = N
     simulated exactly as ``a2s-synth`` does (same policy, observer and bones; same seed, same tracks
     as the rendered world's) but without rendering: ~0.5 ms per frame."""
     out = []
-    for v, scene, body in _world(videos, frames, seed, days, agent, fps):
+    for _, v, scene, body in _world(videos, frames, seed, days, agent, fps):
         track = generate.simulate(v, scene, body, fps, generate.rng_for(seed, 2, v.index))
         prims = primitive_table(scene.prims)
         gt = {"has_agent": True, "T_world_cam": track["T_world_cam"], "timestamps": np.arange(v.frames) / fps,
@@ -105,10 +107,8 @@ def oracle_futures(starts: dict[int, list[int]], k: int, future: int, videos: in
     randomness (``rollout_seed``; None keeps the simulation's own, which replays what happened).
     {(i, t): (k, future, 3) world x, y, yaw}: the best any predictor could do."""
     out = {}
-    for i, (v, scene, body) in enumerate(_world(videos, frames, seed, days, agent, fps)):
-        wanted = set(starts.get(i, ()))
-        if not wanted:
-            continue
+    for i, v, scene, body in _world(videos, frames, seed, days, agent, fps, only=starts):
+        wanted = set(starts[i])
         states = {}
 
         def keep(t, pol, obs, states=states, wanted=wanted):
