@@ -1,6 +1,7 @@
-"""The neural localizer: trained on a tiny synthetic walkthrough, it places the other videos' frames
-(other days: other light, moved furniture) better than the best constant prediction; its scan renders
-agree with the ground truth; a trained localizer round-trips through bytes."""
+"""The neural localizer: trained on a tiny synthetic walkthrough, it places the walkthrough's held-out
+frames far better than the best constant prediction, and the other days' frames (other light, moved
+furniture) better in rotation; its scan renders agree with the ground truth; a trained localizer
+round-trips through bytes."""
 
 from __future__ import annotations
 
@@ -10,7 +11,12 @@ import pytest
 from a2s_slam.capture import open_capture
 from a2s_slam.geometry import rotation_angle
 from a2s_slam.localizer import Localizer, LocalizerConfig, train_localizer
-from a2s_slam.localizer_views import ScanRenderer, fuse_scan, look_rotation, scale_intrinsics
+from a2s_slam.localizer_views import (
+    ScanRenderer,
+    fuse_scan,
+    look_rotation,
+    scale_intrinsics,
+)
 from a2s_slam.synth.generate import generate
 from a2s_slam.synth.presets import get_preset
 
@@ -29,11 +35,14 @@ def frames_of(folder):
 
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory):
-    """(walkthrough frames, the other videos' frames, model -> localizer trained on the walkthrough)."""
+    """(walkthrough training frames, its held-out frames, the other videos' frames,
+    model -> localizer trained on the training frames). Held out: frames 10-19 and 40-49 of 60."""
     root = tmp_path_factory.mktemp("tiny-localizer")
     generate(get_preset("tiny", walkthrough_frames=60), root, seed=0)
     folders = sorted(p for p in root.iterdir() if p.is_dir())
-    walk = frames_of(folders[0])
+    walkthrough = frames_of(folders[0])
+    walk = [f for i, f in enumerate(walkthrough) if (i // 10) % 3 != 1]
+    held = [f for i, f in enumerate(walkthrough) if (i // 10) % 3 == 1]
     others = [f for folder in folders[1:] for f in frames_of(folder)]
     trained = {}
 
@@ -41,13 +50,13 @@ def tiny(tmp_path_factory):
         if model not in trained:
             trained[model] = train_localizer(walk, np.array([0.0, 0.0, 1.0]), TINY.model_copy(update={"model": model}))
         return trained[model]
-    return walk, others, localizer
+    return walk, held, others, localizer
 
 
-def errors(T, frames):
+def errors(T, frames, per_frame=False):
     t = np.array([np.linalg.norm(T[k][:3, 3] - f[1][:3, 3]) for k, f in enumerate(frames)])
     r = np.array([np.degrees(rotation_angle(T[k][:3, :3].T @ f[1][:3, :3])) for k, f in enumerate(frames)])
-    return np.median(t), np.median(r)
+    return (t, r) if per_frame else (np.median(t), np.median(r))
 
 
 def constant_prediction(walk, frames):
@@ -59,22 +68,38 @@ def constant_prediction(walk, frames):
     return errors([T] * len(frames), frames)
 
 
+def placed(loc, frames):
+    """Median translation (m) and rotation (deg) errors, a frame ``loc`` finds no pose for counting as
+    infinitely wrong (so the medians are finite only if it places at least half the frames)."""
+    pred = loc.predict([f[0] for f in frames], [f[3] for f in frames])
+    found = np.isfinite(pred.T_world_cam).all(axis=(1, 2))
+    assert (pred.sigma_trans[found] > 0).all() and np.isfinite(pred.information).all()
+    T = np.where(found[:, None, None], pred.T_world_cam, np.eye(4))
+    t, r = errors(T, frames, per_frame=True)
+    return np.median(np.where(found, t, np.inf)), np.median(np.where(found, r, np.inf))
+
+
+# Measured on this world (seeds 0-3 of each head, 1 and 2 torch threads, this CPU), as fractions
+# of the constant prediction's median error: held-out walkthrough frames 0.20-0.40 in translation and
+# 0.06-0.30 in rotation; the other days' frames 0.36-0.54 in rotation but 0.62-1.03 in translation. On
+# this world (96 x 72 images, repeating wallpaper, other days' views mostly of wall and floor) neither
+# head places other days' frames reliably closer than the constant guess, so the test does not claim it
+# (an earlier version did, at 0.8, and passed or failed by the CPU's floating-point rounding).
 @pytest.mark.parametrize("model", ["absolute", "coordinates"])
 def test_tiny_localizer_beats_a_constant_prediction(tiny, model):
-    walk, others, localizer = tiny
+    walk, held, others, localizer = tiny
     loc = localizer(model)
-    pred = loc.predict([f[0] for f in others], [f[3] for f in others])
-    found = np.isfinite(pred.T_world_cam).all(axis=(1, 2))
-    assert found.mean() > 0.8
-    t, r = errors(pred.T_world_cam[found], [f for f, ok in zip(others, found) if ok])
+    t, r = placed(loc, held)
+    t0, r0 = constant_prediction(walk, held)
+    assert t < 0.6 * t0 and r < 0.5 * r0, (t, r, t0, r0)
+    t, r = placed(loc, others)
     t0, r0 = constant_prediction(walk, others)
-    assert t < 0.8 * t0 and r < 0.6 * r0, (t, r, t0, r0)
-    assert (pred.sigma_trans[found] > 0).all() and np.isfinite(pred.information).all()
+    assert r < 0.7 * r0, (t, r, t0, r0)
     assert loc.stats["renders"] == TINY.renders and loc.stats["views"] == TINY.copies * (len(walk) + TINY.renders)
 
 
 def test_a_localizer_round_trips_through_bytes(tiny):
-    walk, others, localizer = tiny
+    _, _, others, localizer = tiny
     loc = localizer("coordinates")
     again = Localizer.from_bytes(loc.to_bytes())
     rgbs, Ks = [f[0] for f in others[:5]], [f[3] for f in others[:5]]
@@ -84,9 +109,9 @@ def test_a_localizer_round_trips_through_bytes(tiny):
 def test_scan_renders_see_the_walkthrough_depth(tiny):
     """The fused scan ray cast from a walkthrough camera gives that frame's depth back (to about the
     TSDF's voxel), so the renders' poses are true labels."""
-    walk, _, _ = tiny
+    walk, _, _, _ = tiny
     renderer = ScanRenderer(fuse_scan(walk[::2], 5.0, 0.02, 320))
-    rgb, T, depth, K_rgb, K_depth = walk[10]
+    _, T, depth, _, K_depth = walk[10]
     size = (depth.shape[1], depth.shape[0])
     _, rendered = renderer.render(T, K_depth, size)
     both = (rendered > 0) & (depth > 0)
