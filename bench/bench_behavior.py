@@ -7,6 +7,7 @@ models with the named config and writes bench/results/behavior_<part>[-TAG].json
     python bench/bench_behavior.py dog [--methods ours,gaussian,one_stage] [--set ...]
     python bench/bench_behavior.py speed [--checkpoint bench/work/behavior-synthetic/ours]
     python bench/bench_behavior.py oracle [--trials 3]   # the synthetic table's bound: the simulator itself
+    python bench/bench_behavior.py goal [--extra-worlds N] [--set ...]  # the goal stage trained alone
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ sys.path.insert(0, str(ROOT))
 os.chdir(ROOT)
 from a2s_behavior import datasets
 from a2s_behavior.adapters import synthetic
-from a2s_behavior.cli import fit, table, test_windows
+from a2s_behavior.cli import fit, table, test_windows, windows_of
 from a2s_behavior.config import BehaviorConfig, variant
 from a2s_behavior.encode import heading_in, to_frame
 from a2s_behavior.evaluate import (
@@ -39,6 +40,7 @@ from a2s_behavior.evaluate import (
     orientation_error,
     path_error,
 )
+from a2s_behavior.model import BehaviorModel, window_stats
 from a2s_behavior.train import Batches, load
 from a2s_slam.config import load_config
 from a2s_slam.log import setup_logging
@@ -161,18 +163,76 @@ def oracle(args, cfg):
         "windows": len(idx), "k": e.k, "trials": args.trials}}
 
 
+def goal_only(args, cfg):
+    """The hierarchical model's goal stage (the codes and the goal denoiser) trained alone with
+    ``cfg.train``'s steps, batch and learning rate, on the synthetic table's training videos plus
+    ``--extra-worlds`` x 32 videos of other world seeds (2, 3, ...: other furniture moves, other
+    randomness); goal minADE (DDPM, K samples) on the table's test windows, ``--trials`` trials, and
+    on 200 random training windows (under-fitting vs not generalising)."""
+    d, e = cfg.data, cfg.eval
+    train, test = datasets.load_split(d)
+    for seed in range(2, 2 + args.extra_worlds):
+        train += synthetic.simulate_world(40, d.frames, seed=seed, days=10, fps=d.fps)[:32]
+    w, wt = windows_of(cfg, train), test_windows(cfg, test)
+    spec = d.spec(ego=cfg.model.frame == "ego")
+    bt, bte = Batches(w, spec, cfg.model.use_scene), Batches(wt, spec, cfg.model.use_scene)
+    if cfg.model.method != "hierarchical":
+        raise SystemExit(f"goal: model.method must be hierarchical (got {cfg.model.method!r})")
+    torch.manual_seed(cfg.train.seed)
+    model = BehaviorModel(cfg, window_stats(w, cfg, bt.channels))
+    codes = model.codes or model.stage_codes["goal"]
+    params = [*codes.parameters(), *model.goal_net.parameters()]
+    opt = torch.optim.AdamW(params, lr=cfg.train.lr, weight_decay=1e-4)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.train.lr, total_steps=cfg.train.steps, pct_start=0.05,
+                                                anneal_strategy="cos")
+    rng = np.random.default_rng(cfg.train.seed)
+    t0 = time.time()
+    model.train()
+    for step in range(cfg.train.steps):
+        b = model.prepare(bt(rng.choice(len(w), cfg.train.batch)))
+        loss = model.diffusion.loss(model.goal_net, b["goal"], drop_prob=cfg.diffusion.cond_drop, cond=codes(b))
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(params, 1.0)
+        opt.step()
+        sched.step()
+        if step % 500 == 0:
+            print(f"step {step}: loss {loss.item():.3f}, {time.time() - t0:.0f} s", flush=True)
+    train_s = time.time() - t0
+    model.eval()
+
+    def minade(batches, windows, idx, seed):
+        with torch.no_grad():
+            b = model.prepare(batches(idx))
+            n = model.diffusion.sample(model.goal_net, (len(idx) * e.k, 3), cond=codes(b).repeat_interleave(e.k, 0),
+                                       method="ddpm", guidance=cfg.diffusion.guidance, clip=cfg.diffusion.clip_x0,
+                                       generator=torch.Generator().manual_seed(seed))
+            goal = model.norm["goal"].inverse(n).view(len(idx), e.k, 3).numpy()
+        return float(goal_error(goal, windows.goal[idx]).mean())
+    idx = evaluated_windows(len(wt), e.max_windows)
+    test_runs = [minade(bte, wt, idx, 1000 * trial) for trial in range(args.trials)]
+    on_train = minade(bt, w, np.random.default_rng(5).choice(len(w), 200, replace=False), 7)
+    print(f"goal minADE {np.mean(test_runs):.3f} ± {np.std(test_runs):.3f} m on test windows, {on_train:.3f} m on "
+          f"training windows; {len(w)} training windows, trained in {train_s:.0f} s", flush=True)
+    return {"config": cfg.model_dump(mode="json"), "extra_worlds": args.extra_worlds, "train_windows": len(w),
+            "train_s": train_s, "goal": {"mean": float(np.mean(test_runs)), "std": float(np.std(test_runs)),
+                                         "trials": test_runs, "windows": len(idx), "k": e.k},
+            "goal_on_training_windows": on_train}
+
+
 def _tag(args) -> str:
     return f"-{args.tag}" if args.tag else ""
 
 
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("part", choices=["synthetic", "eth-ucy", "dog", "speed", "oracle"])
+    p.add_argument("part", choices=["synthetic", "eth-ucy", "dog", "speed", "oracle", "goal"])
     p.add_argument("--methods", default="ours,location_prior,gaussian,one_stage,no_observer,no_scene,world_frame")
     p.add_argument("--scenes", default="eth,hotel,univ,zara1,zara2")
     p.add_argument("--checkpoint", type=Path, default=WORK / "behavior-synthetic" / "ours")
     p.add_argument("--repeats", type=int, default=10)
-    p.add_argument("--trials", type=int, default=3, help="oracle: trials (each K rollouts per window)")
+    p.add_argument("--trials", type=int, default=3, help="oracle, goal: trials (oracle: each K rollouts per window)")
+    p.add_argument("--extra-worlds", type=int, default=0, help="goal: add 32 videos of each of this many other worlds")
     p.add_argument("--set", action="append", default=[], dest="overrides")
     p.add_argument("--tag", default="")
     p.add_argument("--threads", type=int, default=2, help="torch threads (1 runs small models as fast, and two "
@@ -181,13 +241,13 @@ def main():
     setup_logging()
     torch.set_num_threads(args.threads)
     config = {"synthetic": "behavior.yaml", "eth-ucy": "behavior-eth-ucy.yaml", "dog": "behavior-dog.yaml",
-              "speed": "behavior.yaml", "oracle": "behavior.yaml"}[args.part]
+              "speed": "behavior.yaml", "oracle": "behavior.yaml", "goal": "behavior.yaml"}[args.part]
     cfg = load_config(BehaviorConfig, ROOT / "configs" / config, args.overrides)
     if args.part == "dog" and args.methods == p.get_default("methods"):
         args.methods = "ours,gaussian,one_stage"
     t0 = time.time()
     result = {"synthetic": table_part, "eth-ucy": eth_ucy, "dog": table_part, "speed": speed,
-              "oracle": oracle}[args.part](args, cfg)
+              "oracle": oracle, "goal": goal_only}[args.part](args, cfg)
     result.update(machine=machine(), wall_s=time.time() - t0, command=" ".join(sys.argv))
     RESULTS.mkdir(parents=True, exist_ok=True)
     path = RESULTS / f"behavior_{args.part}{_tag(args)}.json"
