@@ -52,6 +52,13 @@ class Batches:
         return out
 
 
+def optimizer(params, cfg: BehaviorConfig):
+    """AdamW and its one-cycle schedule over ``cfg.train.steps`` (warm-up 5 %, cosine decay)."""
+    opt = torch.optim.AdamW(params, lr=cfg.train.lr, weight_decay=1e-4)
+    return opt, torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.train.lr, total_steps=cfg.train.steps,
+                                                    pct_start=0.05, anneal_strategy="cos")
+
+
 def train(cfg: BehaviorConfig, windows: Windows, out_dir: str | Path, resume: bool = True):
     """Train ``cfg.model.method`` on ``windows``; writes ``out_dir/config.yaml`` and the checkpoint
     (every ``train.checkpoint_every`` steps and at the end). A checkpoint of the same config resumes."""
@@ -66,9 +73,7 @@ def train(cfg: BehaviorConfig, windows: Windows, out_dir: str | Path, resume: bo
     torch.manual_seed(cfg.train.seed)
     batches = Batches(windows, spec, cfg.model.use_scene)
     model = BehaviorModel(cfg, window_stats(windows, cfg, batches.channels))
-    opt = torch.optim.AdamW(model.parameters(), lr=cfg.train.lr, weight_decay=1e-4)
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.train.lr, total_steps=cfg.train.steps,
-                                                pct_start=0.05, anneal_strategy="cos")
+    opt, sched = optimizer(model.parameters(), cfg)
     step, path = 0, out_dir / CHECKPOINT
     if resume and path.exists():
         ck = torch.load(path, weights_only=False)

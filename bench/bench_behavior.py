@@ -41,7 +41,7 @@ from a2s_behavior.evaluate import (
     path_error,
 )
 from a2s_behavior.model import BehaviorModel, window_stats
-from a2s_behavior.train import Batches, load
+from a2s_behavior.train import Batches, load, optimizer
 from a2s_slam.config import load_config
 from a2s_slam.log import setup_logging
 
@@ -167,33 +167,29 @@ def goal_only(args, cfg):
     """The hierarchical model's goal stage (the codes and the goal denoiser) trained alone with
     ``cfg.train``'s steps, batch and learning rate, on the synthetic table's training videos plus
     ``--extra-worlds`` x 32 videos of other world seeds (2, 3, ...: other furniture moves, other
-    randomness); goal minADE (DDPM, K samples) on the table's test windows, ``--trials`` trials, and
+    randomness); goal minADE (the model's goal sampler, DDPM by default; K samples) on the table's test windows, ``--trials`` trials, and
     on 200 random training windows (under-fitting vs not generalising)."""
-    d, e = cfg.data, cfg.eval
+    if cfg.model.method != "hierarchical":
+        raise SystemExit(f"goal: model.method must be hierarchical (got {cfg.model.method!r})")
+    d, e, diff = cfg.data, cfg.eval, cfg.diffusion
     train, test = datasets.load_split(d)
     for seed in range(2, 2 + args.extra_worlds):
         train += synthetic.simulate_world(40, d.frames, seed=seed, days=10, fps=d.fps)[:32]
     w, wt = windows_of(cfg, train), test_windows(cfg, test)
     spec = d.spec(ego=cfg.model.frame == "ego")
     bt, bte = Batches(w, spec, cfg.model.use_scene), Batches(wt, spec, cfg.model.use_scene)
-    if cfg.model.method != "hierarchical":
-        raise SystemExit(f"goal: model.method must be hierarchical (got {cfg.model.method!r})")
     torch.manual_seed(cfg.train.seed)
     model = BehaviorModel(cfg, window_stats(w, cfg, bt.channels))
-    codes = model.codes or model.stage_codes["goal"]
-    params = [*codes.parameters(), *model.goal_net.parameters()]
-    opt = torch.optim.AdamW(params, lr=cfg.train.lr, weight_decay=1e-4)
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.train.lr, total_steps=cfg.train.steps, pct_start=0.05,
-                                                anneal_strategy="cos")
+    opt, sched = optimizer(model.parameters(), cfg)  # only the goal stage's encoders and denoiser get gradients
     rng = np.random.default_rng(cfg.train.seed)
     t0 = time.time()
     model.train()
     for step in range(cfg.train.steps):
         b = model.prepare(bt(rng.choice(len(w), cfg.train.batch)))
-        loss = model.diffusion.loss(model.goal_net, b["goal"], drop_prob=cfg.diffusion.cond_drop, cond=codes(b))
+        loss = model.diffusion.loss(model.goal_net, b["goal"], drop_prob=diff.cond_drop, cond=model.conditions(b)("goal"))
         opt.zero_grad(set_to_none=True)
         loss.backward()
-        torch.nn.utils.clip_grad_norm_(params, 1.0)
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
         opt.step()
         sched.step()
         if step % 500 == 0:
@@ -202,11 +198,12 @@ def goal_only(args, cfg):
     model.eval()
 
     def minade(batches, windows, idx, seed):
+        """The goal as ``model.sample`` draws it (the goal sampler), without the path and body."""
         with torch.no_grad():
             b = model.prepare(batches(idx))
-            n = model.diffusion.sample(model.goal_net, (len(idx) * e.k, 3), cond=codes(b).repeat_interleave(e.k, 0),
-                                       method="ddpm", guidance=cfg.diffusion.guidance, clip=cfg.diffusion.clip_x0,
-                                       generator=torch.Generator().manual_seed(seed))
+            n = model.diffusion.sample(model.goal_net, (len(idx) * e.k, 3), cond=model.conditions(b, e.k)("goal"),
+                                       method=diff.goal_sampler, guidance=diff.guidance, ddim_steps=diff.ddim_steps,
+                                       clip=diff.clip_x0, generator=torch.Generator().manual_seed(seed))
             goal = model.norm["goal"].inverse(n).view(len(idx), e.k, 3).numpy()
         return float(goal_error(goal, windows.goal[idx]).mean())
     idx = evaluated_windows(len(wt), e.max_windows)
