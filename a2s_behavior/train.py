@@ -53,10 +53,14 @@ class Batches:
 
 
 def optimizer(params, cfg: BehaviorConfig):
-    """AdamW and its one-cycle schedule over ``cfg.train.steps`` (warm-up 5 %, cosine decay)."""
+    """AdamW and its one-cycle schedule over ``cfg.train.steps`` (warm-up 5 %, cosine decay). Under 40
+    steps the warm-up is two steps (torch divides by zero when it is exactly one, as 5 % of 20 is), and
+    none under 3."""
+    n = cfg.train.steps
+    warm_up = 0.05 if n >= 40 else 2 / n if n >= 3 else 0.0
     opt = torch.optim.AdamW(params, lr=cfg.train.lr, weight_decay=1e-4)
-    return opt, torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.train.lr, total_steps=cfg.train.steps,
-                                                    pct_start=0.05, anneal_strategy="cos")
+    return opt, torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.train.lr, total_steps=n,
+                                                    pct_start=warm_up, anneal_strategy="cos")
 
 
 def train(cfg: BehaviorConfig, windows: Windows, out_dir: str | Path, resume: bool = True):

@@ -12,7 +12,7 @@ from a2s_behavior.baselines import LocationPrior
 from a2s_behavior.config import BehaviorConfig, variant
 from a2s_behavior.encode import make_windows
 from a2s_behavior.evaluate import evaluate
-from a2s_behavior.train import Batches, load, train
+from a2s_behavior.train import Batches, load, optimizer, train
 
 TINY = {"data": {"past": 4, "future": 12, "crop_cells": [16, 16, 4], "crop_voxel": 0.2},
         "model": {"code_dim": 16, "goal_hidden": 64, "unet_base": 16},
@@ -112,3 +112,20 @@ def test_per_stage_codes_are_separate_encoders(setup, tmp_path, method):
     spec = own.cfg.data.spec()
     r = evaluate(load(tmp_path / "own" / "checkpoint.pt"), w, Batches(w, spec, True), k=2, trials=1)
     assert all(np.isfinite(r[k]["mean"]) for k in ("goal", "path", "orientation", "body"))
+
+
+@pytest.mark.parametrize("steps", [1, 2, 3, 19, 20, 21, 39, 40, 400])
+def test_learning_rate_schedule_runs_for_any_step_count(steps):
+    """20 steps once crashed inside torch (a one-step warm-up divides by zero); from 40 steps the
+    warm-up is 5 %, so the schedules of the benchmarks are unchanged."""
+    cfg = BehaviorConfig.model_validate({**TINY, "train": {**TINY["train"], "steps": steps, "lr": 1e-3}})
+    opt, sched = optimizer([torch.nn.Parameter(torch.zeros(1))], cfg)
+    lrs = []
+    for _ in range(steps):
+        lrs.append(opt.param_groups[0]["lr"])
+        opt.step()
+        sched.step()
+    assert max(lrs) == pytest.approx(1e-3, rel=0.05 if steps >= 3 else 1.0)
+    assert lrs[-1] < 1e-3 or steps < 3
+    if steps >= 40:
+        assert int(np.argmax(lrs)) == round(0.05 * steps) - 1
