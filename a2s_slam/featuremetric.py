@@ -49,6 +49,14 @@ class DenseFeatures:
     map: torch.Tensor  # (64, h, w) float32, unit length along the channels
     image_size: tuple[int, int]  # (width, height) of the image the map covers
 
+    def stored(self) -> np.ndarray:
+        """The map as cached in a workspace: float16, half the disk of float32."""
+        return self.map.half().numpy()
+
+    @classmethod
+    def from_stored(cls, array: np.ndarray, image_size: tuple[int, int]) -> DenseFeatures:
+        return cls(torch.from_numpy(array).float(), image_size)
+
 
 @dataclass
 class FeaturemetricResult:

@@ -22,7 +22,7 @@ import numpy as np
 from a2s_slam.capture.workspace import StoredVideo, Workspace
 from a2s_slam.config import StrictModel, config_hash, dump
 from a2s_slam.errors import A2SError
-from a2s_slam.featuremetric import FeaturemetricConfig, dense_features, refine
+from a2s_slam.featuremetric import DenseFeatures, FeaturemetricConfig, dense_features, refine
 from a2s_slam.features import FeatureConfig, extract, from_npz, to_npz
 from a2s_slam.geometry import rotation_angle
 from a2s_slam.floor import FloorConfig, estimate_floor
@@ -173,7 +173,10 @@ def cached_odometry(ws: Workspace, video: StoredVideo, checksum: str, config: Od
 def cached_keyframes(ws, video, checksum, odometry: Odometry, number: int, config: RegisterConfig) -> list[Keyframe]:
     rel = _cache_name("features", video.name, checksum, config.features)
     cached = dict(np.load(ws.path / rel)) if (ws.path / rel).is_file() else {}
-    out, new = [], {}
+    dense_rel = f"registration/cache/dense-{video.name}-{checksum[:12]}-w{config.featuremetric.width}.npz"
+    with_dense = config.featuremetric.enabled
+    maps = dict(np.load(ws.path / dense_rel)) if with_dense and (ws.path / dense_rel).is_file() else {}
+    out, new, maps_added = [], {}, False
     with progress() as bar:
         task = bar.add_task(f"features {video.name}", total=len(odometry.keyframes))
         for index in odometry.keyframes.tolist():
@@ -185,12 +188,18 @@ def cached_keyframes(ws, video, checksum, odometry: Odometry, number: int, confi
                 feats = extract(frame.rgb, config.features)
                 new.update({prefix + k: v for k, v in to_npz(feats).items()})
             points = frame_points(frame, config.odometry)
-            dense = dense_features(frame.rgb, config.featuremetric) if config.featuremetric.enabled else None
+            dense = None
+            if with_dense:  # stored as float16 (half the disk); used as stored, so a rerun is identical
+                if str(index) not in maps:
+                    maps[str(index)], maps_added = dense_features(frame.rgb, config.featuremetric).stored(), True
+                dense = DenseFeatures.from_stored(maps[str(index)], frame.rgb.shape[1::-1])
             out.append(Keyframe(number * KEY_STRIDE + index, video.name, index, feats, points, frame.K_rgb,
                                 frame.K_depth, frame.depth, dense))
             bar.advance(task)
     if new:
         _save_npz(ws, rel, **cached, **new)
+    if maps_added:
+        _save_npz(ws, dense_rel, **maps)
     return out
 
 

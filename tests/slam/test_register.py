@@ -247,6 +247,11 @@ def test_featuremetric_switch_adds_one_edge_per_icp_loop(registered, tmp_path, m
     g2o = (ws.path / "registration" / "graph.g2o").read_text()
     assert g2o.count("kind=loop-featuremetric") == icp_edges
     assert report["videos"]["day2"]["state"] == "registered" and report["videos"]["office"]["state"] == "unregistered"
+    # run again: every keyframe's dense map and every refinement come from the workspace's cache
+    monkeypatch.setattr(pipeline, "dense_features", lambda *a, **k: pytest.fail("a dense map was computed again"))
+    monkeypatch.setattr(pipeline, "refine", lambda *a, **k: pytest.fail("a pair was refined again"))
+    again = register(ws, config)
+    assert again["featuremetric_edges"] == report["featuremetric_edges"]
     import subprocess
 
     from a2s_slam.viz import record_registration, view_command
