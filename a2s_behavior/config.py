@@ -69,6 +69,13 @@ class TrainConfig(StrictModel):
     lr: float = Field(1e-3, gt=0)
     seed: int = 0
     checkpoint_every: int = Field(500, ge=1)
+    # Augmentation of the windows of a batch, in the ego frame; only for data without a scene or a
+    # body (a crop and a skeleton have a handedness and a size that these would have to follow).
+    mirror: bool = Field(False, description="flip each window left-right with probability 1/2 (y and the "
+                         "heading's sine change sign)")
+    speed_scale: float = Field(1.0, ge=1.0, description="scale each window's positions (past, future, "
+                               "observers) by a log-uniform factor in [1/s, s]: the same path walked "
+                               "faster or slower (1: off)")
 
 
 class EvalConfig(StrictModel):

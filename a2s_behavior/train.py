@@ -52,6 +52,29 @@ class Batches:
         return out
 
 
+def augment(batch: dict, cfg: BehaviorConfig, rng: np.random.Generator) -> dict:
+    """``cfg.train``'s mirror and speed scaling applied to a batch from ``Batches`` (ego frame:
+    past and path (x, y, z, cos, sin), observers (x, y, z, present)); the goal follows the path."""
+    t = cfg.train
+    if not t.mirror and t.speed_scale == 1.0:
+        return batch
+    n = len(batch["past"])
+    flip = torch.from_numpy(np.where(rng.random(n) < 0.5, -1.0, 1.0) if t.mirror else np.ones(n)).float()
+    scale = torch.from_numpy(np.exp(rng.uniform(-1, 1, n) * np.log(t.speed_scale))).float()
+    xyz = torch.stack([scale, scale * flip, scale], -1)
+    out = dict(batch)
+    for key in ("past", "path"):
+        x = batch[key].clone()
+        x[..., :3] *= xyz[:, None]
+        x[..., 4] *= flip[:, None]
+        out[key] = x
+    obs = batch["observer"].clone()
+    obs[..., :3] *= xyz[:, None, None]
+    out["observer"] = obs
+    out["goal"] = out["path"][:, -1, :3].clone()
+    return out
+
+
 def optimizer(params, cfg: BehaviorConfig):
     """AdamW and its one-cycle schedule over ``cfg.train.steps`` (warm-up 5 %, cosine decay). Under 40
     steps the warm-up is two steps (torch divides by zero when it is exactly one, as 5 % of 20 is), and
@@ -74,6 +97,9 @@ def train(cfg: BehaviorConfig, windows: Windows, out_dir: str | Path, resume: bo
         prior = LocationPrior.fit(windows)
         _save(out_dir / CHECKPOINT, {"config": cfg.model_dump(mode="json"), "prior": prior.state(), "step": 0})
         return prior
+    if (cfg.train.mirror or cfg.train.speed_scale != 1.0) and (cfg.model.use_scene or windows.body.shape[-1]):
+        raise A2SError("train.mirror and train.speed_scale are for data without a scene or a body (ETH/UCY): "
+                       "set model.use_scene=false, or turn them off")
     torch.manual_seed(cfg.train.seed)
     batches = Batches(windows, spec, cfg.model.use_scene)
     model = BehaviorModel(cfg, window_stats(windows, cfg, batches.channels))
@@ -94,7 +120,7 @@ def train(cfg: BehaviorConfig, windows: Windows, out_dir: str | Path, resume: bo
     with progress() as bar:
         task = bar.add_task(f"train {cfg.model.method}", total=cfg.train.steps, completed=step)
         while step < cfg.train.steps:
-            losses = model.loss(batches(rng.choice(len(windows), cfg.train.batch)))
+            losses = model.loss(augment(batches(rng.choice(len(windows), cfg.train.batch)), cfg, rng))
             total = sum(losses.values())
             opt.zero_grad(set_to_none=True)
             total.backward()

@@ -41,7 +41,7 @@ from a2s_behavior.evaluate import (
     path_error,
 )
 from a2s_behavior.model import BehaviorModel, window_stats
-from a2s_behavior.train import Batches, load, optimizer
+from a2s_behavior.train import Batches, load, optimizer, training_hash
 from a2s_slam.config import load_config
 from a2s_slam.log import setup_logging
 
@@ -93,7 +93,8 @@ def eth_ucy(args, cfg):
         c.data.scene = scene
         train, test = datasets.load_split(c.data)
         t0 = time.time()
-        model = fit(c, WORK / "behavior-eth-ucy" / scene, train)
+        model = fit(c, WORK / "behavior-eth-ucy" / f"{scene}-{training_hash(c)}", train)  # a variant of
+        # only how it samples (diffusion.goal_sampler, ...) reuses the model, one of training does not
         t_train = time.time() - t0
         w = test_windows(c, test)
         r = evaluate(model, w, Batches(w, c.data.spec(), False), c.eval.k, c.eval.trials, sampler=c.eval.sampler)

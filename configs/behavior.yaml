@@ -47,6 +47,8 @@ train:
   lr: 0.001
   seed: 0
   checkpoint_every: 500
+  mirror: false  # flip windows left-right at random (data without a scene or a body only)
+  speed_scale: 1.0  # scale windows' positions by a log-uniform factor in [1/s, s] (1: off)
 eval:
   k: 16
   trials: 12

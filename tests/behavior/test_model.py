@@ -12,7 +12,8 @@ from a2s_behavior.baselines import LocationPrior
 from a2s_behavior.config import BehaviorConfig, variant
 from a2s_behavior.encode import make_windows
 from a2s_behavior.evaluate import evaluate
-from a2s_behavior.train import Batches, load, optimizer, train
+from a2s_behavior.train import Batches, augment, load, optimizer, train
+from a2s_slam.errors import A2SError
 
 TINY = {"data": {"past": 4, "future": 12, "crop_cells": [16, 16, 4], "crop_voxel": 0.2},
         "model": {"code_dim": 16, "goal_hidden": 64, "unet_base": 16},
@@ -129,3 +130,26 @@ def test_learning_rate_schedule_runs_for_any_step_count(steps):
     assert lrs[-1] < 1e-3 or steps < 3
     if steps >= 40:
         assert int(np.argmax(lrs)) == round(0.05 * steps) - 1
+
+
+def test_augmentation_mirrors_and_scales_each_window_in_the_ego_frame(setup, tmp_path):
+    _, w, _, _ = setup
+    c = BehaviorConfig.model_validate({**TINY, "train": {**TINY["train"], "mirror": True, "speed_scale": 2.0}})
+    rng = np.random.default_rng(0)
+    b = {"past": torch.randn(64, 4, 5), "path": torch.randn(64, 12, 5), "observer": torch.randn(64, 4, 1, 4)}
+    a = augment(b, c, rng)
+    scale = a["path"][:, :, 0] / b["path"][:, :, 0]  # x keeps its sign: the factor itself
+    s = scale[:, :1]
+    assert torch.allclose(scale, s.expand_as(scale), rtol=1e-5)
+    assert s.min() >= 0.5 and s.max() <= 2.0 and s.min() < 0.7 and s.max() > 1.4
+    flip = torch.sign(a["path"][:, 0, 1] / b["path"][:, 0, 1] / s[:, 0])
+    assert (flip == 1).any() and (flip == -1).any()
+    for key in ("past", "path"):
+        assert torch.allclose(a[key][..., 1], b[key][..., 1] * s[:, :1] * flip[:, None], atol=1e-5)
+        assert torch.allclose(a[key][..., 3], b[key][..., 3])  # cos of the heading unchanged
+        assert torch.allclose(a[key][..., 4], b[key][..., 4] * flip[:, None])  # sin mirrored
+    assert torch.allclose(a["observer"][..., 1], b["observer"][..., 1] * (s * flip[:, None])[:, :, None], atol=1e-5)
+    assert torch.equal(a["observer"][..., 3], b["observer"][..., 3])  # presence flags untouched
+    assert torch.equal(a["goal"], a["path"][:, -1, :3])
+    with pytest.raises(A2SError, match="train.mirror"):  # the synthetic world has a scene
+        train(c, w, tmp_path)
