@@ -625,13 +625,16 @@ class PoseGraph:
 
     @classmethod
     def from_g2o(cls, text_or_path: str | Path, config: GraphConfig | None = None) -> PoseGraph:
-        """Read g2o text (or a file). Without an ``# a2s`` tag, an edge j = i + 1 is odometry (known
-        inlier) and any other is a robust loop: the convention of the standard benchmarks."""
+        """Read g2o text (or a file). Without an ``# a2s`` tag, an edge between consecutive vertices
+        (|j - i| = 1) is odometry (known inlier) and any other is a robust loop, the convention of the
+        standard benchmarks; where that chain has a gap (no edge between k and k + 1, as in cubicle),
+        the shortest untagged edge spanning the gap is odometry too, so that the known inliers still
+        connect the graph (``bridge_gaps``)."""
         text = str(text_or_path)
         if "\n" not in text and Path(text).exists():
             text = Path(text).read_text()
         graph = cls(config)
-        tag = None
+        tag, untagged = None, []
         for line in text.splitlines():
             tok = line.split()
             if not tok:
@@ -645,20 +648,48 @@ class PoseGraph:
             elif tok[0] == "EDGE_SE3:QUAT":
                 i, j = int(tok[1]), int(tok[2])
                 v = [float(x) for x in tok[3:31]]
-                kind, robust = tag or (("odometry", False) if j == i + 1 else ("loop", True))
-                graph.add_edge(Edge(i, j, pose_from_quat_trans(v[3:7], v[0:3]), info_from_g2o(v[7:28]), kind, robust))
+                kind, robust = tag or (("odometry", False) if abs(j - i) == 1 else ("loop", True))
+                edge_id = graph.add_edge(Edge(i, j, pose_from_quat_trans(v[3:7], v[0:3]), info_from_g2o(v[7:28]),
+                                              kind, robust))
+                if tag is None:
+                    untagged.append(edge_id)
                 tag = None
             elif tok[0] == "EDGE_SE3_PRIOR":
                 v = [float(x) for x in tok[3:31]]
                 kind, robust = tag or ("localizer", True)
                 graph.add_prior(int(tok[1]), pose_from_quat_trans(v[3:7], v[0:3]), info_from_g2o(v[7:28]), robust, kind)
                 tag = None
+        bridged = bridge_gaps(graph, untagged)
+        if bridged:
+            log.info("pose graph: %d gaps between consecutive vertices bridged by %d edges taken as odometry",
+                     *bridged)
         if graph.repaired:
             log.warning("pose graph: %d of %d information matrices in the g2o input were not positive "
                         "semi-definite (e.g. edge/prior id %d); their negative eigenvalues were replaced by "
                         "their absolute values", len(graph.repaired),
                         len(graph.edges) + len(graph.priors), graph.repaired[0])
         return graph
+
+
+def bridge_gaps(graph: PoseGraph, edge_ids: list[int]) -> tuple[int, int]:
+    """Where no edge joins consecutive vertices k and k + 1, mark the shortest of ``edge_ids`` that
+    spans the gap (i <= k < j; the first in the file among equals) as odometry, a known inlier.
+    Returns (gaps, edges marked); gaps no edge spans stay gaps."""
+    if not edge_ids:
+        return 0, 0
+    edges = [graph.edges[e] for e in edge_ids]
+    lo = np.array([min(e.i, e.j) for e in edges])
+    hi = np.array([max(e.i, e.j) for e in edges])
+    joined = set(lo[hi - lo == 1].tolist())
+    gaps = [k for k in sorted(graph.initial) if k + 1 in graph.initial and k not in joined]
+    marked = set()
+    for k in gaps:
+        spans = np.nonzero((lo <= k) & (hi > k))[0]
+        if len(spans):
+            marked.add(int(spans[np.argmin(hi[spans] - lo[spans])]))
+    for n in marked:
+        edges[n].kind, edges[n].robust = "odometry", False
+    return len(gaps), len(marked)
 
 
 # ---- g2o information order: g2o (t, r) <-> GTSAM (r, t) -------------------------------------------

@@ -253,3 +253,26 @@ def test_non_keyframes_follow_their_keyframes():
     # Frame 0 keeps its pose relative to keyframe 10; frame 1's keyframe did not move.
     assert np.allclose(np.linalg.inv(new[10]) @ moved[0], np.linalg.inv(old[10]) @ frames[0])
     assert np.allclose(moved[1], frames[1])
+
+
+def test_g2o_odometry_is_the_chain_of_consecutive_vertices_with_its_gaps_bridged():
+    g = PoseGraph()
+    for k in range(6):
+        g.add_pose(k, np.eye(4))
+    for i, j in [(0, 1), (2, 1), (1, 3), (0, 4), (3, 4), (4, 5)]:  # no edge joins 2 and 3
+        g.add_edge(Edge(i, j, np.eye(4), INFO))
+    text = "\n".join(line for line in g.to_g2o().splitlines() if not line.startswith("# a2s"))
+    back = PoseGraph.from_g2o(text)
+    odometry = {(e.i, e.j) for e in back.edges.values() if not e.robust and e.kind == "odometry"}
+    # 2 -> 1 is consecutive the other way round; 1 -> 3 is the shortest edge over the gap; 0 -> 4 a loop
+    assert odometry == {(0, 1), (2, 1), (1, 3), (3, 4), (4, 5)}
+
+
+def test_real_slice_cubicle_known_inliers_span_every_gap():
+    text = _slice("cubicle", 400)
+    g = PoseGraph.from_g2o(text)
+    known = [(min(e.i, e.j), max(e.i, e.j)) for e in g.edges.values() if not e.robust]
+    consecutive = {lo for lo, hi in known if hi == lo + 1}
+    assert len(consecutive) < 399  # the file's own chain has gaps (19, 24, 27, ...)
+    assert all(any(lo <= k < hi for lo, hi in known) for k in range(399))
+    assert sum(hi - lo > 1 for lo, hi in known) == 399 - len(consecutive)  # one bridge a gap here
