@@ -4,6 +4,7 @@ models with the named config and writes bench/results/behavior_<part>[-TAG].json
 
     python bench/bench_behavior.py synthetic [--methods ours,gaussian,...] [--set KEY=VALUE ...] [--tag T]
     python bench/bench_behavior.py eth-ucy [--scenes eth,hotel,univ,zara1,zara2] [--set ...]
+    python bench/bench_behavior.py eth-ucy-val [--scenes eth]  # sampling settings chosen on training files
     python bench/bench_behavior.py dog [--methods ours,gaussian,one_stage] [--set ...]
     python bench/bench_behavior.py speed [--checkpoint bench/work/behavior-synthetic/ours]
     python bench/bench_behavior.py oracle [--trials 3]   # the synthetic table's bound: the simulator itself
@@ -28,7 +29,7 @@ sys.path.insert(0, str(ROOT))
 os.chdir(ROOT)
 from a2s_behavior import datasets
 from a2s_behavior.adapters import synthetic
-from a2s_behavior.cli import fit, table, test_windows, windows_of
+from a2s_behavior.cli import fit, table, test_windows, usable_motions, windows_of
 from a2s_behavior.config import BehaviorConfig, variant
 from a2s_behavior.encode import heading_in, to_frame
 from a2s_behavior.evaluate import (
@@ -105,6 +106,36 @@ def eth_ucy(args, cfg):
     sc = out["scenes"].values()
     out["average"] = {"ade": float(np.mean([s["ade"] for s in sc])), "fde": float(np.mean([s["fde"] for s in sc]))}
     print(f"average: ADE {out['average']['ade']:.3f} FDE {out['average']['fde']:.3f}")
+    return out
+
+
+def eth_ucy_val(args, cfg):
+    """The sampling settings (guidance scale, x0 bound) chosen without the test scenes: one fold's
+    model (``--scenes``, default eth) trained on the first 80 % of each of its training files (by a
+    pedestrian's first timestamp) and evaluated on every 8 + 12 window of the last 20 %."""
+    scene = args.scenes.split(",")[0]
+    c = cfg.model_copy(deep=True)
+    c.data.scene = scene
+    motions, _ = datasets.load_split(c.data)
+    train, val = [], []
+    for source in sorted({m.source for m in motions}):
+        mine = [m for m in motions if m.source == source]
+        cut = np.quantile([m.timestamps[0] for m in mine], 0.8)
+        for m in mine:
+            (train if m.timestamps[0] < cut else val).append(m)
+    model = fit(c, WORK / "behavior-eth-ucy" / f"val-{scene}-{training_hash(c)}", train)
+    w = windows_of(c, usable_motions(c, val), stride=1)
+    w = w.take(evaluated_windows(len(w), 1000))  # evenly spaced, to keep the grid minutes
+    batches = Batches(w, c.data.spec(), False)
+    out = {"config": c.model_dump(mode="json"), "fold": scene, "train_tracks": len(train), "val_tracks": len(val),
+           "windows": len(w), "grid": []}
+    for guidance in (float(g) for g in args.guidance.split(",")):
+        for clip in (None if x == "none" else float(x) for x in args.clip.split(",")):
+            model.cfg.diffusion.clip_x0 = clip
+            r = evaluate(model, w, batches, c.eval.k, c.eval.trials, sampler=c.eval.sampler, guidance=guidance)
+            row = {"guidance": guidance, "clip_x0": clip, "ade": r["path"]["mean"], "fde": r["final"]["mean"]}
+            out["grid"].append(row)
+            print(f"guidance {guidance} clip_x0 {clip}: ADE {row['ade']:.3f} FDE {row['fde']:.3f}", flush=True)
     return out
 
 
@@ -224,13 +255,15 @@ def _tag(args) -> str:
 
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("part", choices=["synthetic", "eth-ucy", "dog", "speed", "oracle", "goal"])
+    p.add_argument("part", choices=["synthetic", "eth-ucy", "eth-ucy-val", "dog", "speed", "oracle", "goal"])
     p.add_argument("--methods", default="ours,location_prior,gaussian,one_stage,no_observer,no_scene,world_frame")
     p.add_argument("--scenes", default="eth,hotel,univ,zara1,zara2")
     p.add_argument("--checkpoint", type=Path, default=WORK / "behavior-synthetic" / "ours")
     p.add_argument("--repeats", type=int, default=10)
     p.add_argument("--trials", type=int, default=3, help="oracle, goal: trials (oracle: each K rollouts per window)")
     p.add_argument("--extra-worlds", type=int, default=0, help="goal: add 32 videos of each of this many other worlds")
+    p.add_argument("--guidance", default="1.0,0.7,0.4", help="eth-ucy-val: guidance scales tried")
+    p.add_argument("--clip", default="5,none", help="eth-ucy-val: x0 bounds tried (none: unbounded)")
     p.add_argument("--set", action="append", default=[], dest="overrides")
     p.add_argument("--tag", default="")
     p.add_argument("--threads", type=int, default=2, help="torch threads (1 runs small models as fast, and two "
@@ -238,13 +271,14 @@ def main():
     args = p.parse_args()
     setup_logging()
     torch.set_num_threads(args.threads)
-    config = {"synthetic": "behavior.yaml", "eth-ucy": "behavior-eth-ucy.yaml", "dog": "behavior-dog.yaml",
+    config = {"synthetic": "behavior.yaml", "eth-ucy": "behavior-eth-ucy.yaml", "eth-ucy-val": "behavior-eth-ucy.yaml",
+              "dog": "behavior-dog.yaml",
               "speed": "behavior.yaml", "oracle": "behavior.yaml", "goal": "behavior.yaml"}[args.part]
     cfg = load_config(BehaviorConfig, ROOT / "configs" / config, args.overrides)
     if args.part == "dog" and args.methods == p.get_default("methods"):
         args.methods = "ours,gaussian,one_stage"
     t0 = time.time()
-    result = {"synthetic": table_part, "eth-ucy": eth_ucy, "dog": table_part, "speed": speed,
+    result = {"synthetic": table_part, "eth-ucy": eth_ucy, "eth-ucy-val": eth_ucy_val, "dog": table_part, "speed": speed,
               "oracle": oracle, "goal": goal_only}[args.part](args, cfg)
     result.update(machine=machine(), wall_s=time.time() - t0, command=" ".join(sys.argv))
     RESULTS.mkdir(parents=True, exist_ok=True)
