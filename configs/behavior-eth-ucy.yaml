@@ -21,4 +21,4 @@ eval:
 diffusion:
   sampler: ddim  # 10 deterministic steps: the 24k univ windows × 20 samples stay minutes, not hours
   ddim_steps: 10
-  goal_sampler: ddim  # as measured in BENCHMARKS.md (ddpm, the default, gives hotel 0.149 / 0.217 instead of 0.166 / 0.261)
+  goal_sampler: ddpm  # chosen on the training files (bench_behavior.py eth-ucy-val): FDE 0.453 against DDIM's 0.472
