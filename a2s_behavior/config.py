@@ -77,6 +77,10 @@ class TrainConfig(StrictModel):
                                "observers) by a log-uniform factor in [1/s, s]: the same path walked "
                                "faster or slower (1: off)")
 
+    @property
+    def augments(self) -> bool:
+        return self.mirror or self.speed_scale != 1.0
+
 
 class EvalConfig(StrictModel):
     k: int = Field(16, ge=1, description="samples per window (minADE over K)")

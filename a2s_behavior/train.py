@@ -56,7 +56,7 @@ def augment(batch: dict, cfg: BehaviorConfig, rng: np.random.Generator) -> dict:
     """``cfg.train``'s mirror and speed scaling applied to a batch from ``Batches`` (ego frame:
     past and path (x, y, z, cos, sin), observers (x, y, z, present)); the goal follows the path."""
     t = cfg.train
-    if not t.mirror and t.speed_scale == 1.0:
+    if not t.augments:
         return batch
     n = len(batch["past"])
     flip = torch.from_numpy(np.where(rng.random(n) < 0.5, -1.0, 1.0) if t.mirror else np.ones(n)).float()
@@ -97,7 +97,7 @@ def train(cfg: BehaviorConfig, windows: Windows, out_dir: str | Path, resume: bo
         prior = LocationPrior.fit(windows)
         _save(out_dir / CHECKPOINT, {"config": cfg.model_dump(mode="json"), "prior": prior.state(), "step": 0})
         return prior
-    if (cfg.train.mirror or cfg.train.speed_scale != 1.0) and (cfg.model.use_scene or windows.body.shape[-1]):
+    if cfg.train.augments and (cfg.model.use_scene or windows.body.shape[-1]):
         raise A2SError("train.mirror and train.speed_scale are for data without a scene or a body (ETH/UCY): "
                        "set model.use_scene=false, or turn them off")
     torch.manual_seed(cfg.train.seed)

@@ -94,8 +94,8 @@ def eth_ucy(args, cfg):
         c.data.scene = scene
         train, test = datasets.load_split(c.data)
         t0 = time.time()
-        model = fit(c, WORK / "behavior-eth-ucy" / f"{scene}-{training_hash(c)}", train)  # a variant of
-        # only how it samples (diffusion.goal_sampler, ...) reuses the model, one of training does not
+        # keyed by the training hash: a variant of only how it samples (goal_sampler, ...) reuses the model
+        model = fit(c, WORK / "behavior-eth-ucy" / f"{scene}-{training_hash(c)}", train)
         t_train = time.time() - t0
         w = test_windows(c, test)
         r = evaluate(model, w, Batches(w, c.data.spec(), False), c.eval.k, c.eval.trials, sampler=c.eval.sampler)
@@ -112,7 +112,7 @@ def eth_ucy(args, cfg):
 def eth_ucy_val(args, cfg):
     """The sampling settings (guidance scale, x0 bound) chosen without the test scenes: one fold's
     model (``--scenes``, default eth) trained on the first 80 % of each of its training files (by a
-    pedestrian's first timestamp) and evaluated on every 8 + 12 window of the last 20 %."""
+    pedestrian's first timestamp) and evaluated on 1,000 evenly spaced 8 + 12 windows of the last 20 %."""
     scene = args.scenes.split(",")[0]
     c = cfg.model_copy(deep=True)
     c.data.scene = scene
@@ -272,14 +272,14 @@ def main():
     setup_logging()
     torch.set_num_threads(args.threads)
     config = {"synthetic": "behavior.yaml", "eth-ucy": "behavior-eth-ucy.yaml", "eth-ucy-val": "behavior-eth-ucy.yaml",
-              "dog": "behavior-dog.yaml",
-              "speed": "behavior.yaml", "oracle": "behavior.yaml", "goal": "behavior.yaml"}[args.part]
+              "dog": "behavior-dog.yaml", "speed": "behavior.yaml", "oracle": "behavior.yaml",
+              "goal": "behavior.yaml"}[args.part]
     cfg = load_config(BehaviorConfig, ROOT / "configs" / config, args.overrides)
     if args.part == "dog" and args.methods == p.get_default("methods"):
         args.methods = "ours,gaussian,one_stage"
     t0 = time.time()
-    result = {"synthetic": table_part, "eth-ucy": eth_ucy, "eth-ucy-val": eth_ucy_val, "dog": table_part, "speed": speed,
-              "oracle": oracle, "goal": goal_only}[args.part](args, cfg)
+    result = {"synthetic": table_part, "eth-ucy": eth_ucy, "eth-ucy-val": eth_ucy_val, "dog": table_part,
+              "speed": speed, "oracle": oracle, "goal": goal_only}[args.part](args, cfg)
     result.update(machine=machine(), wall_s=time.time() - t0, command=" ".join(sys.argv))
     RESULTS.mkdir(parents=True, exist_ok=True)
     path = RESULTS / f"behavior_{args.part}{_tag(args)}.json"
