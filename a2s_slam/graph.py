@@ -360,7 +360,7 @@ class PoseGraph:
     def loop_support(self) -> LoopSupport:
         """Which loops a neighbouring loop closes a consistent cycle with (loop_consistency.py)."""
         c = self.config
-        odometry = [(e.i, e.j, e.T_ij) for e in self.edges.values() if not e.robust]
+        odometry = [(e.i, e.j, e.T_ij, e.information) for e in self.edges.values() if not e.robust]
         loops = [(i, e.i, e.j, e.T_ij, e.information) for i, e in self.edges.items() if e.robust]
         return loop_support(self.initial, odometry, loops, c.consistency_window, c.consistency_k)
 

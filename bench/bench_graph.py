@@ -44,6 +44,36 @@ OUT = ROOT / "bench" / "results" / "graph.json"
 GRAPHS = ["cubicle", "parking-garage", "sphere_bignoise_vertex3", "torus3D"]
 
 
+def _symmetric(upper: np.ndarray) -> np.ndarray:
+    return upper + upper.T - np.diag(np.diag(upper))
+
+
+def planar_cross_terms(text: str) -> tuple[str, int]:
+    """cubicle.g2o as distributed has 5,021 indefinite information matrices, all of one pattern: the
+    off-diagonal entries sit at (z, qx) and (z, qy) (g2o order, translation first), where a planar
+    graph's (x, yaw) and (y, yaw) belong, and those are zero. Moved there, every one of them is
+    positive definite; an edge that does not match the pattern exactly is left alone (from_g2o then
+    repairs what is still indefinite). Returns the text and how many edges it changed."""
+    lines, changed = [], 0
+    upper = np.triu_indices(6)
+    for line in text.splitlines():
+        tok = line.split()
+        if tok and tok[0] == "EDGE_SE3:QUAT" and len(tok) == 31:
+            M = np.zeros((6, 6))
+            M[upper] = np.array(tok[10:31], float)
+            off = np.triu(M, 1) != 0
+            pattern = np.zeros((6, 6), bool)
+            pattern[0, 1] = pattern[2, 3] = pattern[2, 4] = True
+            if not (off & ~pattern).any() and off[2, 3] and off[2, 4]:
+                N = M.copy()
+                N[0, 5], N[1, 5], N[2, 3], N[2, 4] = M[2, 3], M[2, 4], 0.0, 0.0
+                if np.linalg.eigvalsh(_symmetric(M)).min() < 0 < np.linalg.eigvalsh(_symmetric(N)).min():
+                    tok[10:31] = [repr(float(x)) for x in N[upper]]
+                    line, changed = " ".join(tok), changed + 1
+        lines.append(line)
+    return "\n".join(lines) + "\n", changed
+
+
 def add_false_loops(graph: PoseGraph, fraction: float, extent: np.ndarray, seed: int) -> list[int]:
     rng = np.random.default_rng(seed)
     loops = [e for e in graph.edges.values() if e.robust]
@@ -78,8 +108,10 @@ def pose_gap(a: dict, b: dict) -> tuple[float, float]:
 
 
 def bench_graph(name: str, fractions: list[float], seed: int, config: GraphConfig) -> dict:
-    path = DATA / f"{name}.g2o"
-    clean = PoseGraph.from_g2o(path, GraphConfig(gnc=False, robust_kernel="none"))
+    text, moved = planar_cross_terms((DATA / f"{name}.g2o").read_text())
+    if moved:
+        print(f"{name}: {moved} information matrices with misplaced planar cross terms corrected", flush=True)
+    clean = PoseGraph.from_g2o(text, GraphConfig(gnc=False, robust_kernel="none"))
     n_loops = sum(e.robust for e in clean.edges.values())
     t = time.perf_counter()
     base = clean.optimize()
@@ -87,12 +119,13 @@ def bench_graph(name: str, fractions: list[float], seed: int, config: GraphConfi
     clean_ids = sorted(clean.edges)
     cost_clean = clean.cost(base.poses, clean_ids)
     P = np.array([T[:3, 3] for T in base.poses.values()])
-    row = dict(vertices=len(clean.initial), edges=len(clean.edges), loops=n_loops, lm_cost=cost_clean,
+    row = dict(vertices=len(clean.initial), edges=len(clean.edges), loops=n_loops, cross_terms_moved=moved,
+               indefinite_repaired=len(clean.repaired), lm_cost=cost_clean,
                lm_seconds=t_lm, lm_iterations=base.iterations, runs=[])
     # The clean graph through the robust back end too: plain LM can stop in a poor local minimum
     # (sphere_bignoise), so "the clean graph's optimised cost" is the lower of the two.
     t = time.perf_counter()
-    robust_clean = PoseGraph.from_g2o(path, config)
+    robust_clean = PoseGraph.from_g2o(text, config)
     rc = robust_clean.optimize()
     row.update(robust_clean_cost=clean.cost(rc.poses, clean_ids), robust_clean_seconds=time.perf_counter() - t,
                robust_clean_rejected=len(rc.rejected))
@@ -107,7 +140,7 @@ def bench_graph(name: str, fractions: list[float], seed: int, config: GraphConfi
           f"clean through the robust back end {row['robust_clean_cost']:.6g} ({len(rc.rejected)} rejected); "
           f"clean LM from the chordal initialisation {row['chordal_clean_cost']:.6g}", flush=True)
     for f in fractions:
-        graph = PoseGraph.from_g2o(path, config)
+        graph = PoseGraph.from_g2o(text, config)
         false = set(add_false_loops(graph, f, P.max(0) - P.min(0), seed))
         t = time.perf_counter()
         res = graph.optimize()

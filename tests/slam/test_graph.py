@@ -276,3 +276,21 @@ def test_real_slice_cubicle_known_inliers_span_every_gap():
     assert len(consecutive) < 399  # the file's own chain has gaps (19, 24, 27, ...)
     assert all(any(lo <= k < hi for lo, hi in known) for k in range(399))
     assert sum(hi - lo > 1 for lo, hi in known) == 399 - len(consecutive)  # one bridge a gap here
+
+
+def test_cubicle_cross_terms_move_to_where_a_planar_graph_has_them():
+    """bench_graph.planar_cross_terms: cubicle's indefinite informations (off-diagonals at (z, qx),
+    (z, qy), g2o order) become positive definite with them at (x, yaw), (y, yaw); valid ones stay."""
+    import sys
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "bench"))
+    from bench_graph import planar_cross_terms
+
+    text = _slice("cubicle", 300)
+    fixed, moved = planar_cross_terms(text)
+    before, after = PoseGraph.from_g2o(text), PoseGraph.from_g2o(fixed)
+    assert moved == len(before.repaired) > 0 and after.repaired == []
+    assert planar_cross_terms(fixed) == (fixed, 0)  # nothing left to move
+    edge = next(i for i in before.repaired)
+    info = after.edges[edge].information  # GTSAM order: rotation (yaw at 2), then translation (x, y at 3, 4)
+    assert info[2, 3] != 0 and info[2, 4] != 0 and np.linalg.eigvalsh(info).min() > 0
+    assert planar_cross_terms(_slice("parking-garage", 200))[1] == 0

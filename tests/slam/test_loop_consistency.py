@@ -9,7 +9,11 @@ from support import odometry_chain
 
 from a2s_slam.geometry import pose_from_quat_trans
 from a2s_slam.graph import Edge, GraphConfig, PoseGraph, psd_information
-from a2s_slam.loop_consistency import loop_support
+from a2s_slam.loop_consistency import (
+    _relative_covariance,
+    loop_support,
+    odometry_chains,
+)
 
 N = 80  # two laps of 40 poses round a 5 m circle: pose k and k + 40 are the same place
 SIG_R, SIG_T = 0.005, 0.01
@@ -52,9 +56,52 @@ def test_neighbours_vouch_for_true_loops_only():
     assert not support.supported & set(false)
 
 
+def test_pair_errors_are_chi_square_under_the_composed_covariance():
+    """Loops 10x tighter than the odometry between them (cubicle's two-step loops): weighted by the
+    cycle's covariance, composed from both loops and both odometry stretches, a true pair's squared
+    error is chi-square with 6 DoF (median 5.35); weighted by the loops' information alone (before 2026-12-18) the
+    median came out about 240 times larger (1,267 on the first of these graphs)."""
+    rng = np.random.default_rng(1)
+    loop_sigma = np.r_[[SIG_R / 10] * 3, [SIG_T / 10] * 3]
+    odo_sigma = np.r_[[SIG_R] * 3, [SIG_T] * 3]
+    medians = []
+    for _ in range(5):
+        g = PoseGraph()
+        steps = [np.linalg.inv(place(k)) @ place(k + 1) @ gtsam.Pose3.Expmap(rng.normal(0, odo_sigma)).matrix()
+                 for k in range(N - 1)]
+        odometry_chain(g, place(0), steps, np.diag(1 / odo_sigma**2))
+        for k in range(40):
+            Z = np.linalg.inv(place(k)) @ place(k + 40) @ gtsam.Pose3.Expmap(rng.normal(0, loop_sigma)).matrix()
+            g.add_edge(Edge(k, k + 40, Z, np.diag(1 / loop_sigma**2)))
+        medians.append(g.loop_support().median_d2)
+    assert 4.0 < np.median(medians) < 7.0, medians
+
+
+def test_relative_covariance_matches_sampled_odometry():
+    """The odometry stretch's covariance (composed along the chain through the adjoints, either
+    direction) against 4,000 sampled compositions of the same noisy edges."""
+    rng = np.random.default_rng(2)
+    sigma = np.r_[[0.02] * 3, [0.05] * 3]
+    steps = [np.linalg.inv(place(k)) @ place(k + 1) for k in range(3)]
+    odometry = [(k, k + 1, steps[k], np.diag(1 / sigma**2)) for k in range(3)]
+    pose, _, step, parent = odometry_chains(range(4), odometry)
+    for u, v in ((0, 3), (3, 1)):
+        T_uv = np.linalg.inv(pose[u]) @ pose[v]
+        samples = []
+        for _ in range(4000):
+            noisy = [s @ gtsam.Pose3.Expmap(rng.normal(0, sigma)).matrix() for s in steps]
+            P = [np.eye(4)]
+            for s in noisy:
+                P.append(P[-1] @ s)
+            samples.append(gtsam.Pose3.Logmap(gtsam.Pose3(np.linalg.inv(T_uv) @ np.linalg.inv(P[u]) @ P[v])))
+        sampled = np.cov(np.array(samples).T)
+        predicted = _relative_covariance(u, v, pose, step, parent)
+        assert np.allclose(predicted, sampled, rtol=0.15, atol=0.1 * np.abs(predicted).max()), (u, v)
+
+
 def test_too_few_pairs_support_nothing():
     g, _, _ = two_laps()
-    odometry = [(e.i, e.j, e.T_ij) for e in g.edges.values() if not e.robust]
+    odometry = [(e.i, e.j, e.T_ij, e.information) for e in g.edges.values() if not e.robust]
     loops = [(i, e.i, e.j, e.T_ij, e.information) for i, e in g.edges.items() if e.robust][:3]  # 3 pairs
     assert loop_support(g.initial, odometry, loops).supported == set()
 
