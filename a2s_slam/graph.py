@@ -56,7 +56,7 @@ class GraphConfig(StrictModel):
     robust_k: float = 4.1  # kernel width on the Mahalanobis norm (sqrt of chi2_6(0.99) = 4.1), times sqrt(s)
     least_squares_start: bool = False
     # Seeding from consistent loops (a2s_slam/loop_consistency.py): loops that a neighbouring loop
-    # closes a consistent cycle with (pair error at most consistency_k times the median pair's,
+    # closes a consistent cycle with (pair error within the bound below,
     # neighbours within consistency_window odometry steps at both ends) set the start of GNC (a robust LM on
     # the odometry and them only) and the residual scale (their median); GNC still decides every
     # robust edge, these included. Used when at least 5 loops are supported. Off by default: on the
@@ -65,6 +65,11 @@ class GraphConfig(StrictModel):
     consistency: bool = False
     consistency_window: int = 2
     consistency_k: float = 30.0
+    # The pair bound: the median pair error times exp(z * the robust (MAD) spread of the pairs' log
+    # errors), a log-normal's quantile (2.326: its 99 %), so that it follows how heavy-tailed the
+    # true pairs are; None: consistency_k times the median (the bound until 2026-12-18). On the g2o
+    # benchmarks z = 2.326 meets the goal in 6 of 8 cases, k = 30 in 5 (docs/graph.md).
+    consistency_z: float | None = 2.326
     # GNC's inlier bound for the supported loops may be wider than everyone else's (true loops are
     # heavier-tailed than chi-square; a consistent neighbour is independent evidence): up to this
     # factor, but never reaching into the errors of the unsupported loops (half their median at the
@@ -362,7 +367,8 @@ class PoseGraph:
         c = self.config
         odometry = [(e.i, e.j, e.T_ij, e.information) for e in self.edges.values() if not e.robust]
         loops = [(i, e.i, e.j, e.T_ij, e.information) for i, e in self.edges.items() if e.robust]
-        return loop_support(self.initial, odometry, loops, c.consistency_window, c.consistency_k)
+        return loop_support(self.initial, odometry, loops, c.consistency_window, c.consistency_k,
+                            z=c.consistency_z)
 
     def _supported_widening(self, values: gtsam.Values, robust_ids: list[int], trusted: list[int],
                             chi2: float) -> float:

@@ -31,6 +31,7 @@ class LoopSupport:
     consistent_pairs: int
     median_d2: float  # median cycle error over the pairs (the test's unit)
     neighbours: dict[int, int] = field(default_factory=dict)  # supported id -> its consistent neighbours
+    bound: float = float("nan")  # a pair is consistent up to this multiple of the median
 
     @property
     def supported(self) -> set[int]:
@@ -106,12 +107,16 @@ def _relative_covariance(u: int, v: int, pose, step, parent) -> np.ndarray:
     return _transport(np.linalg.inv(T_cv), cov_uc) + down(pv)  # T_uv = T_uc T_cv
 
 
-def loop_support(keys, odometry, loops, window: int = 2, k: float = 30.0, min_pairs: int = 10) -> LoopSupport:
+def loop_support(keys, odometry, loops, window: int = 2, k: float = 30.0, min_pairs: int = 10,
+                 z: float | None = None) -> LoopSupport:
     """Loops (id, i, j, T_ij, information) that a neighbouring loop closes a consistent cycle with.
 
     ``odometry``: (i, j, T_ij, information) of the known-inlier edges. A pair is consistent when its
     cycle error d^2 (Mahalanobis, under the cycle's composed covariance) is at most ``k`` times the
-    median d^2 over all pairs. With fewer than ``min_pairs`` pairs nothing is supported.
+    median d^2 over all pairs, or (``z`` given) when its log is at most ``z`` robust standard
+    deviations above the median log: the bound of a log-normal fitted to the pairs by median and
+    MAD, so that it widens with the errors' spread (heavy-tailed true pairs) and narrows where they
+    are chi-square-like. With fewer than ``min_pairs`` pairs nothing is supported.
     """
     pose, root, step, parent = odometry_chains(keys, odometry)
     # each loop as (a, b) with a < b, so neighbours line up end to end
@@ -158,6 +163,9 @@ def loop_support(keys, odometry, loops, window: int = 2, k: float = 30.0, min_pa
     cov = 0.5 * (cov + np.swapaxes(cov, -1, -2)) + 1e-12 * np.eye(6)
     d2 = np.einsum("ni,ni->n", xi, np.linalg.solve(cov, xi[..., None])[..., 0])
     median = float(np.median(d2))
+    if z is not None:
+        logs = np.log(np.maximum(d2, 1e-300))
+        k = float(np.exp(z * 1.4826 * np.median(np.abs(logs - np.median(logs)))))
     ok = d2 <= max(k * median, 1e-12)  # a noise-free graph has median 0
     neighbours = Counter(ids[n] for n in np.concatenate([n1[ok], n2[ok]]))
-    return LoopSupport(len(d2), int(ok.sum()), median, dict(neighbours))
+    return LoopSupport(len(d2), int(ok.sum()), median, dict(neighbours), float(k))

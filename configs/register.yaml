@@ -115,6 +115,7 @@ graph:
   consistency: false
   consistency_window: 2
   consistency_k: 30.0
+  consistency_z: 2.326  # the log-normal pair bound; null: consistency_k times the median (docs/graph.md)
   chordal_start: true
   supported_threshold: 100.0
   widen_min_neighbours: 2

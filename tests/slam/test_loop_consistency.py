@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import gtsam
 import numpy as np
+import pytest
 from support import odometry_chain
 
 from a2s_slam.geometry import pose_from_quat_trans
@@ -48,8 +49,9 @@ def two_laps(false_fraction: float = 0.0, seed: int = 0, config: GraphConfig | N
     return g, true, false
 
 
-def test_neighbours_vouch_for_true_loops_only():
-    g, true, false = two_laps(0.3)
+@pytest.mark.parametrize("z", [None, 2.326])  # the fixed multiple of the median; the log-normal bound
+def test_neighbours_vouch_for_true_loops_only(z):
+    g, true, false = two_laps(0.3, config=GraphConfig(consistency_z=z))
     support = g.loop_support()
     assert support.pairs >= 10 and support.median_d2 > 0
     assert set(true) <= support.supported  # every true loop has consistent neighbours (k +- 1, k +- 2)
@@ -120,10 +122,11 @@ def test_seeded_gnc_rejects_30_percent_false_loops():
 
 
 def test_supported_loops_get_the_wider_bound():
-    """A true loop 10 sigma off in each translation axis that its neighbours still vouch for: kept
+    """A true loop 10 sigma off in each translation axis that its neighbours still vouch for (under the
+    fixed pair bound, 30x the median: the log-normal one is about 4x on these chi-square pairs): kept
     with the wider bound for supported loops, rejected with the plain bound (supported_threshold=1)."""
     for widen in (100.0, 1.0):
-        g, true, _ = two_laps(config=GraphConfig(consistency=True, supported_threshold=widen))
+        g, true, _ = two_laps(config=GraphConfig(consistency=True, consistency_z=None, supported_threshold=widen))
         loop = next(i for i in true if g.edges[i].i == 20)
         e = g.edges[loop]
         g.edges[loop] = Edge(e.i, e.j, e.T_ij @ pose_from_quat_trans([0, 0, 0, 1], 10 * SIG_T * np.ones(3)),
@@ -156,3 +159,22 @@ def test_indefinite_information_is_repaired_and_reported():
     g.add_pose(1, np.eye(4))
     bad = g.add_edge(Edge(0, 1, np.eye(4), info, kind="odometry", robust=False))
     assert g.repaired == [bad] and np.allclose(g.edges[bad].information, fixed)
+
+
+def test_log_normal_pair_bound_follows_the_spread_of_pair_errors():
+    """On chi-square pairs the log-normal bound (z = 2.326) is about 4x the median, so a true loop
+    10 sigma off in each translation axis loses the support the fixed 30x bound gave it; with
+    heavy-tailed loop noise (every fifth loop 10x noisier) the bound widens."""
+    g, true, _ = two_laps()
+    loop = next(i for i in true if g.edges[i].i == 20)
+    e = g.edges[loop]
+    g.edges[loop] = Edge(e.i, e.j, e.T_ij @ pose_from_quat_trans([0, 0, 0, 1], 10 * SIG_T * np.ones(3)), e.information)
+    odometry = [(x.i, x.j, x.T_ij, x.information) for x in g.edges.values() if not x.robust]
+    loops = [(i, x.i, x.j, x.T_ij, x.information) for i, x in g.edges.items() if x.robust]
+    assert loop in loop_support(g.initial, odometry, loops, k=30.0).supported
+    chi2 = loop_support(g.initial, odometry, loops, z=2.326)
+    assert loop not in chi2.supported and 2.5 < chi2.bound < 8
+    rng = np.random.default_rng(3)
+    heavy = [(i, a, b, T @ gtsam.Pose3.Expmap(rng.normal(0, 10 * SIG_T, 6)).matrix() if n % 5 == 0 else T, info)
+             for n, (i, a, b, T, info) in enumerate(loops)]
+    assert loop_support(g.initial, odometry, heavy, z=2.326).bound > 2 * chi2.bound
