@@ -120,14 +120,15 @@ def loop_support(keys, odometry, loops, window: int = 2, k: float = 30.0, min_pa
     """
     pose, root, step, parent = odometry_chains(keys, odometry)
     # each loop as (a, b) with a < b, so neighbours line up end to end
-    ids, a, b, Z, info = [], [], [], [], []
+    ids, a, b, Z, covs = [], [], [], [], []
     for id_, i, j, T, inf in loops:
         flip = i > j
         ids.append(id_)
         a.append(j if flip else i)
         b.append(i if flip else j)
         Z.append(np.linalg.inv(T) if flip else T)
-        info.append(inf)
+        cov = np.linalg.pinv(inf, hermitian=True)
+        covs.append(_transport(T, cov) if flip else cov)  # inv(T e^x) = inv(T) e^(-Ad(T) x)
     # neighbours: the same odometry chains at both ends, at most ``window`` steps apart along each
     sa, sb = [step[x] for x in a], [step[x] for x in b]
     cells: dict[tuple[int, int, int, int], list[int]] = {}
@@ -147,7 +148,7 @@ def loop_support(keys, odometry, loops, window: int = 2, k: float = 30.0, min_pa
     n1, n2 = np.array(first), np.array(second)
     Pa1, Pa2 = np.stack([pose[a[n]] for n in first]), np.stack([pose[a[n]] for n in second])
     Pb1, Pb2 = np.stack([pose[b[n]] for n in first]), np.stack([pose[b[n]] for n in second])
-    Zs, covs = np.stack(Z), np.stack([np.linalg.pinv(i, hermitian=True) for i in info])
+    Zs, covs = np.stack(Z), np.stack(covs)
     # loop 2 as loop 1 predicts it: O_a Z1 O_b with O_a = inv(P_a2) P_a1, O_b = inv(P_b1) P_b2; the
     # error E = inv(Z2) O_a Z1 O_b in loop 2's frame
     Oa = np.linalg.inv(Pa2) @ Pa1

@@ -178,3 +178,20 @@ def test_log_normal_pair_bound_follows_the_spread_of_pair_errors():
     heavy = [(i, a, b, T @ gtsam.Pose3.Expmap(rng.normal(0, 10 * SIG_T, 6)).matrix() if n % 5 == 0 else T, info)
              for n, (i, a, b, T, info) in enumerate(loops)]
     assert loop_support(g.initial, odometry, heavy, z=2.326).bound > 2 * chi2.bound
+
+
+def test_a_loop_stored_backwards_is_tested_as_the_same_measurement():
+    """Loop j -> i with the inverse pose and its information moved by the adjoint is the same
+    measurement as i -> j: the pair errors, and so the support, must not change."""
+    g, _, _ = two_laps(0.3)
+    odometry = [(x.i, x.j, x.T_ij, x.information) for x in g.edges.values() if not x.robust]
+    loops = [(i, x.i, x.j, x.T_ij, x.information) for i, x in g.edges.items() if x.robust]
+    backwards = []
+    for n, (i, a, b, T, info) in enumerate(loops):
+        if n % 2:
+            A_inv = np.linalg.inv(gtsam.Pose3(T).AdjointMap())  # cov' = Ad(T) cov Ad(T)^T
+            info = A_inv.T @ info @ A_inv
+            a, b, T = b, a, np.linalg.inv(T)
+        backwards.append((i, a, b, T, info))
+    forward, reverse = loop_support(g.initial, odometry, loops), loop_support(g.initial, odometry, backwards)
+    assert np.isclose(forward.median_d2, reverse.median_d2, rtol=1e-6) and forward.neighbours == reverse.neighbours
