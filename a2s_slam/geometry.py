@@ -56,3 +56,16 @@ def rotation_angle(R) -> float:
     """Angle in radians of a rotation matrix (robust near 0 and pi)."""
     c = np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)
     return float(np.arccos(c))
+
+
+def adjoint(T: np.ndarray) -> np.ndarray:
+    """6x6 adjoint of SE(3) transforms (..., 4, 4) in GTSAM's tangent order (rotation, then
+    translation): T exp(xi) = exp(Ad(T) xi) T."""
+    R, t = T[..., :3, :3], T[..., :3, 3]
+    t_hat = np.zeros(t.shape[:-1] + (3, 3))
+    t_hat[..., 0, 1], t_hat[..., 0, 2], t_hat[..., 1, 2] = -t[..., 2], t[..., 1], -t[..., 0]
+    t_hat = t_hat - np.swapaxes(t_hat, -1, -2)
+    A = np.zeros(t.shape[:-1] + (6, 6))
+    A[..., :3, :3] = A[..., 3:, 3:] = R
+    A[..., 3:, :3] = t_hat @ R
+    return A

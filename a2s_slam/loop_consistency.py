@@ -24,6 +24,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from a2s_slam.geometry import adjoint
+
 
 @dataclass
 class LoopSupport:
@@ -37,19 +39,6 @@ class LoopSupport:
     def supported(self) -> set[int]:
         """Ids of the loops with at least one consistent neighbour."""
         return set(self.neighbours)
-
-
-def adjoint(T: np.ndarray) -> np.ndarray:
-    """6x6 adjoint of SE(3) poses (..., 4, 4) in GTSAM's tangent order (rotation, then translation):
-    T exp(xi) = exp(Ad(T) xi) T."""
-    R, t = T[..., :3, :3], T[..., :3, 3]
-    skew = np.zeros(t.shape[:-1] + (3, 3))
-    skew[..., 0, 1], skew[..., 0, 2], skew[..., 1, 2] = -t[..., 2], t[..., 1], -t[..., 0]
-    skew = skew - np.swapaxes(skew, -1, -2)
-    A = np.zeros(t.shape[:-1] + (6, 6))
-    A[..., :3, :3] = A[..., 3:, 3:] = R
-    A[..., 3:, :3] = skew @ R
-    return A
 
 
 def _transport(T: np.ndarray, cov: np.ndarray) -> np.ndarray:

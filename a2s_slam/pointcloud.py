@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import open3d as o3d
 
+from a2s_slam.geometry import adjoint
+
 
 def points_from_depth(depth: np.ndarray, K: np.ndarray, step: int = 1, min_range: float = 0.0,
                       max_range: float = np.inf) -> np.ndarray:
@@ -37,17 +39,6 @@ def o3d_cloud(points: np.ndarray, normals_radius: float | None = None) -> o3d.ge
     if normals_radius is not None:
         cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=normals_radius, max_nn=30))
     return cloud
-
-
-def adjoint(T: np.ndarray) -> np.ndarray:
-    """6x6 adjoint of an SE(3) transform in (rotation, translation) tangent order."""
-    R, t = T[:3, :3], T[:3, 3]
-    t_hat = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
-    A = np.zeros((6, 6))
-    A[:3, :3] = R
-    A[3:, 3:] = R
-    A[3:, :3] = t_hat @ R
-    return A
 
 
 def icp_information(points_i: np.ndarray, points_j: np.ndarray, T_ij: np.ndarray, max_distance: float,
