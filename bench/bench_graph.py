@@ -37,38 +37,35 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from a2s_slam.config import load_config  # noqa: E402
 from a2s_slam.geometry import pose_from_quat_trans  # noqa: E402
-from a2s_slam.graph import Edge, GraphConfig, PoseGraph  # noqa: E402
+from a2s_slam.graph import Edge, GraphConfig, PoseGraph, info_from_g2o, info_to_g2o  # noqa: E402
 
 DATA = ROOT.parent / "shared" / "data" / "posegraph-g2o"
 OUT = ROOT / "bench" / "results" / "graph.json"
 GRAPHS = ["cubicle", "parking-garage", "sphere_bignoise_vertex3", "torus3D"]
 
 
-def _symmetric(upper: np.ndarray) -> np.ndarray:
-    return upper + upper.T - np.diag(np.diag(upper))
-
-
 def planar_cross_terms(text: str) -> tuple[str, int]:
     """cubicle.g2o as distributed has 5,021 indefinite information matrices, all of one pattern: the
-    off-diagonal entries sit at (z, qx) and (z, qy) (g2o order, translation first), where a planar
-    graph's (x, yaw) and (y, yaw) belong, and those are zero. Moved there, every one of them is
-    positive definite; an edge that does not match the pattern exactly is left alone (from_g2o then
-    repairs what is still indefinite). Returns the text and how many edges it changed."""
+    off-diagonal entries sit at (z, qx) and (z, qy), where a planar graph's (x, yaw) and (y, yaw)
+    belong, and those are zero. Moved there, every one of them is positive definite; an edge that
+    does not match the pattern exactly is left alone (from_g2o then repairs what is still
+    indefinite). Returns the text and how many edges it changed."""
+    # GTSAM order (qx, qy, qz, x, y, z): the pattern's (x, y), (z, qx), (z, qy), and where the last two go
+    pattern = np.zeros((6, 6), bool)
+    pattern[3, 4] = pattern[0, 5] = pattern[1, 5] = True
     lines, changed = [], 0
-    upper = np.triu_indices(6)
     for line in text.splitlines():
         tok = line.split()
         if tok and tok[0] == "EDGE_SE3:QUAT" and len(tok) == 31:
-            M = np.zeros((6, 6))
-            M[upper] = np.array(tok[10:31], float)
+            M = info_from_g2o(np.array(tok[10:31], float))
             off = np.triu(M, 1) != 0
-            pattern = np.zeros((6, 6), bool)
-            pattern[0, 1] = pattern[2, 3] = pattern[2, 4] = True
-            if not (off & ~pattern).any() and off[2, 3] and off[2, 4]:
+            if not (off & ~pattern).any() and off[0, 5] and off[1, 5]:
                 N = M.copy()
-                N[0, 5], N[1, 5], N[2, 3], N[2, 4] = M[2, 3], M[2, 4], 0.0, 0.0
-                if np.linalg.eigvalsh(_symmetric(M)).min() < 0 < np.linalg.eigvalsh(_symmetric(N)).min():
-                    tok[10:31] = [repr(float(x)) for x in N[upper]]
+                N[2, 3] = N[3, 2] = M[0, 5]
+                N[2, 4] = N[4, 2] = M[1, 5]
+                N[0, 5] = N[5, 0] = N[1, 5] = N[5, 1] = 0.0
+                if np.linalg.eigvalsh(M).min() < 0 < np.linalg.eigvalsh(N).min():
+                    tok[10:31] = [repr(float(x)) for x in info_to_g2o(N)]
                     line, changed = " ".join(tok), changed + 1
         lines.append(line)
     return "\n".join(lines) + "\n", changed
