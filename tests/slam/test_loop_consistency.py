@@ -49,6 +49,13 @@ def two_laps(false_fraction: float = 0.0, seed: int = 0, config: GraphConfig | N
     return g, true, false
 
 
+def support_inputs(g: PoseGraph) -> tuple[list, list]:
+    """loop_support's odometry (i, j, T_ij, information) and loops (id, i, j, T_ij, information) of ``g``."""
+    odometry = [(x.i, x.j, x.T_ij, x.information) for x in g.edges.values() if not x.robust]
+    loops = [(i, x.i, x.j, x.T_ij, x.information) for i, x in g.edges.items() if x.robust]
+    return odometry, loops
+
+
 @pytest.mark.parametrize("z", [None, 2.326])  # the fixed multiple of the median; the log-normal bound
 def test_neighbours_vouch_for_true_loops_only(z):
     g, true, false = two_laps(0.3, config=GraphConfig(consistency_z=z))
@@ -103,8 +110,8 @@ def test_relative_covariance_matches_sampled_odometry():
 
 def test_too_few_pairs_support_nothing():
     g, _, _ = two_laps()
-    odometry = [(e.i, e.j, e.T_ij, e.information) for e in g.edges.values() if not e.robust]
-    loops = [(i, e.i, e.j, e.T_ij, e.information) for i, e in g.edges.items() if e.robust][:3]  # 3 pairs
+    odometry, loops = support_inputs(g)
+    loops = loops[:3]  # 3 pairs
     assert loop_support(g.initial, odometry, loops).supported == set()
 
 
@@ -169,8 +176,7 @@ def test_log_normal_pair_bound_follows_the_spread_of_pair_errors():
     loop = next(i for i in true if g.edges[i].i == 20)
     e = g.edges[loop]
     g.edges[loop] = Edge(e.i, e.j, e.T_ij @ pose_from_quat_trans([0, 0, 0, 1], 10 * SIG_T * np.ones(3)), e.information)
-    odometry = [(x.i, x.j, x.T_ij, x.information) for x in g.edges.values() if not x.robust]
-    loops = [(i, x.i, x.j, x.T_ij, x.information) for i, x in g.edges.items() if x.robust]
+    odometry, loops = support_inputs(g)
     assert loop in loop_support(g.initial, odometry, loops, k=30.0).supported
     chi2 = loop_support(g.initial, odometry, loops, z=2.326)
     assert loop not in chi2.supported and 2.5 < chi2.bound < 8
@@ -184,8 +190,7 @@ def test_a_loop_stored_backwards_is_tested_as_the_same_measurement():
     """Loop j -> i with the inverse pose and its information moved by the adjoint is the same
     measurement as i -> j: the pair errors, and so the support, must not change."""
     g, _, _ = two_laps(0.3)
-    odometry = [(x.i, x.j, x.T_ij, x.information) for x in g.edges.values() if not x.robust]
-    loops = [(i, x.i, x.j, x.T_ij, x.information) for i, x in g.edges.items() if x.robust]
+    odometry, loops = support_inputs(g)
     backwards = []
     for n, (i, a, b, T, info) in enumerate(loops):
         if n % 2:
