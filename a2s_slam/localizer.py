@@ -7,8 +7,9 @@ resolution). Two heads, chosen by ``model``:
 - ``coordinates`` (default): a per-cell MLP regresses each feature cell's scene coordinates (the world
   point it sees; trained on the views' depth), and RANSAC PnP (poselib) turns them into the pose, as
   scene-coordinate regression does (DSAC*, ACE: Brachmann et al., CVPR 2023, whose frozen-encoder plus
-  small-head design this follows). Uncertainty: the Gauss-Newton covariance of the PnP inliers'
-  reprojections, scaled by a factor calibrated on held-out renders (median error / predicted σ).
+  small-head design this follows). Given the frame's depth, the pose is instead the RANSAC rigid fit
+  of the cells' depth points to their coordinates (DSAC*'s RGB-D mode).
+  Uncertainty: the Gauss-Newton covariance of the inliers' reprojections (or point residuals).
 - ``absolute``: the reference's design, a conv stack regressing rotation (6-D, Gram-Schmidt),
   translation and log σ per block (geodesic + L2 losses, σ regressed to the error).
 
@@ -16,17 +17,19 @@ Either σ is then scaled by a factor calibrated on held-out renders (median true
 
     loc = train_localizer(frames, up, config)  # frames: [(rgb, T_world_cam, depth, K_rgb, K_depth), ...]
     pred = loc.predict(rgbs, Ks)               # pred.T_world_cam, pred.sigma_rot, pred.information, ...
+    pred = loc.predict(rgbs, Ks, depths, K_depths)  # fitted to the frames' depth
 """
 
 from __future__ import annotations
 
 import io
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal
 
 import gtsam
 import numpy as np
+import open3d as o3d
 import poselib
 import torch
 import torch.nn.functional as F
@@ -35,8 +38,17 @@ from torch import nn
 from a2s_slam.config import StrictModel
 from a2s_slam.features import dense_descriptors
 from a2s_slam.geometry import rotation_angle
-from a2s_slam.localizer_views import cell_centres, resize, scale_intrinsics, training_views
+from a2s_slam.localizer_views import (
+    CELL,
+    camera_rays,
+    cell_centres,
+    depth_along_rays,
+    resize,
+    scale_intrinsics,
+    training_views,
+)
 from a2s_slam.log import log, progress
+from a2s_slam.pointcloud import transform
 
 
 class LocalizerConfig(StrictModel):
@@ -67,7 +79,13 @@ class LocalizerConfig(StrictModel):
     lr: float = 1e-3  # AdamW, one-cycle
     weight_decay: float = 1e-4
     pnp_reprojection_px: float = 6.0  # at the localizer's size (a feature cell is 8 px)
-    min_pnp_inliers: int = 30  # fewer: no pose (the frame gets no prior)
+    min_pnp_inliers: int = 30  # fewer: no pose (the frame gets no prior); PnP and rigid alike
+    # coordinates model, where the frame's depth is given: the pose is the rigid motion that takes the
+    # cells' depth points onto their predicted coordinates (RANSAC, 3 points); no pose where too few
+    # cells agree with the depth; PnP where too few cells have depth. The inlier distance is DSAC*'s
+    # RGB-D default (Brachmann & Rother, TPAMI 2021)
+    use_depth: bool = True
+    rigid_inlier_m: float = 0.1
     seed: int = 0
     torch_threads: int = 2
     prior_sigma_floor_m: float = 0.05  # a prior's std dev is at least this ...
@@ -80,7 +98,8 @@ class Prediction:
     sigma_rot: np.ndarray  # (N,) rad: expected rotation error (norm)
     sigma_trans: np.ndarray  # (N,) m: expected translation error (norm)
     information: np.ndarray  # (N, 6, 6) GTSAM order (rotation, translation), right perturbation; 0 if none
-    inliers: np.ndarray  # (N,) PnP inliers (-1 for the absolute model)
+    inliers: np.ndarray  # (N,) PnP or rigid-fit inliers (-1 for the absolute model)
+    depth_fit: np.ndarray  # (N,) bool: the pose was fitted to the frame's depth (else PnP or regression)
 
 
 # ---- frozen features and the two heads ------------------------------------------------------------
@@ -176,6 +195,57 @@ def pose_from_coordinates(coords: np.ndarray, K: np.ndarray, size, config: Local
     return T, pnp_covariance(T, K, x[keep], X[keep]), n
 
 
+def kabsch(P: np.ndarray, X: np.ndarray) -> np.ndarray:
+    """The rigid T (4x4) minimising sum |T P - X|^2 (Umeyama without scale)."""
+    mp, mx = P.mean(0), X.mean(0)
+    U, _, Vt = np.linalg.svd((X - mx).T @ (P - mp))
+    T = np.eye(4)
+    T[:3, :3] = U @ np.diag([1, 1, np.linalg.det(U @ Vt)]) @ Vt
+    T[:3, 3] = mx - T[:3, :3] @ mp
+    return T
+
+
+def rigid_covariance(T_world_cam: np.ndarray, P: np.ndarray, X: np.ndarray) -> np.ndarray:
+    """6x6 Gauss-Newton covariance (GTSAM order, right perturbation) of T_world_cam fitted to the
+    point pairs T P ~ X, the noise estimated from their residuals: d(T exp(ξ) P) = R (ω x P + v)."""
+    R = T_world_cam[:3, :3]
+    r = transform(T_world_cam, P) - X
+    J = np.zeros((len(P), 3, 6))
+    J[:, :, 3:] = R
+    J[:, :, :3] = -R @ np.cross(np.eye(3)[None], P[:, None, :])  # R [P]x^T = -R [P]x
+    sigma2 = float((r**2).sum() / max(3 * len(P) - 6, 1))
+    return sigma2 * np.linalg.pinv(np.einsum("nki,nkj->ij", J, J))
+
+
+def pose_from_depth_coordinates(coords: np.ndarray, rays: np.ndarray, z: np.ndarray, config: LocalizerConfig):
+    """(T_world_cam or None, covariance, inliers) from one image's (h, w, 3) predicted coordinates and
+    the depth ``z`` (h, w; 0 where unknown) along its cells' rays (h, w, 3, z = 1): RANSAC over
+    3-point rigid fits (Open3D), then least squares on the inliers, twice."""
+    ok = (z > 0).ravel()
+    P = (rays * z[..., None]).reshape(-1, 3)[ok]
+    X = coords.reshape(-1, 3).astype(np.float64)[ok]
+    if len(P) < max(config.min_pnp_inliers, 3):
+        return None, None, len(P)
+    o3d.utility.random.seed(config.seed)
+    pair = o3d.utility.Vector2iVector(np.repeat(np.arange(len(P))[:, None], 2, 1))
+    res = o3d.pipelines.registration.registration_ransac_based_on_correspondence(
+        _cloud(P), _cloud(X), pair, config.rigid_inlier_m,
+        o3d.pipelines.registration.TransformationEstimationPointToPoint(False), 3, [],
+        o3d.pipelines.registration.RANSACConvergenceCriteria(2000, 0.999))
+    T = np.asarray(res.transformation)
+    for _ in range(2):
+        keep = np.linalg.norm(transform(T, P) - X, axis=1) < config.rigid_inlier_m
+        if keep.sum() < max(config.min_pnp_inliers, 3):
+            return None, None, int(keep.sum())
+        T = kabsch(P[keep], X[keep])
+    keep = np.linalg.norm(transform(T, P) - X, axis=1) < config.rigid_inlier_m
+    return T, rigid_covariance(T, P[keep], X[keep]), int(keep.sum())
+
+
+def _cloud(points: np.ndarray) -> o3d.geometry.PointCloud:
+    return o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+
+
 # ---- the trained localizer ------------------------------------------------------------------------
 @dataclass
 class Localizer:
@@ -186,9 +256,14 @@ class Localizer:
     size: tuple[int, int]  # (w, h) of its input images
     inflation: float  # true error / predicted σ, calibrated on held-out renders (σ is multiplied by it)
     stats: dict
+    inflation_depth: float = 1.0  # the same for poses fitted to depth
 
-    def predict(self, rgbs: list[np.ndarray], Ks: list[np.ndarray]) -> Prediction:
-        """Poses of images ``rgbs`` (any size) with intrinsics ``Ks`` (3x3 each, at their own size)."""
+    def predict(self, rgbs: list[np.ndarray], Ks: list[np.ndarray], depths: list[np.ndarray] | None = None,
+                K_depths: list[np.ndarray] | None = None) -> Prediction:
+        """Poses of images ``rgbs`` (any size) with intrinsics ``Ks`` (3x3 each, at their own size).
+        With ``depths`` (metres, 0 = none) and their intrinsics ``K_depths``, the coordinates model
+        fits its pose to the depth (``use_depth``; PnP where too few cells have depth, no pose where
+        too few agree with it); the absolute model reads images only."""
         feats = frozen_features(np.stack([resize(im, self.size) for im in rgbs]), self.config.torch_threads)
         Ks = [scale_intrinsics(K, (im.shape[1], im.shape[0]), self.size) for im, K in zip(rgbs, Ks)]
         n = len(rgbs)
@@ -208,23 +283,33 @@ class Localizer:
             for i in range(n):
                 sd = np.maximum(np.repeat([sr[i], st[i]], 3) / np.sqrt(3), floor)
                 info[i] = np.diag(1 / sd**2)
-            return Prediction(T, sr, st, info, inl)
+            return Prediction(T, sr, st, info, inl, np.zeros(n, bool))
         coords = (self.centre + self.scale * torch.cat(out).double().numpy())
+        fitted = np.zeros(n, bool)
         for i in range(n):
-            Ti, cov, inl[i] = pose_from_coordinates(coords[i], Ks[i], self.size, self.config)
+            if depths is not None and self.config.use_depth:
+                rays = camera_rays(Ks[i], self.size)[CELL // 2::CELL, CELL // 2::CELL]
+                z = depth_along_rays(rays, depths[i], K_depths[i])
+                fitted[i] = (z > 0).sum() >= self.config.min_pnp_inliers
+            if fitted[i]:  # depth that disagrees with the coordinates gives no pose, not a PnP one
+                Ti, cov, inl[i] = pose_from_depth_coordinates(coords[i], rays, z, self.config)
+            else:
+                Ti, cov, inl[i] = pose_from_coordinates(coords[i], Ks[i], self.size, self.config)
             if Ti is None:
+                fitted[i] = False
                 continue
-            cov = cov * self.inflation**2
+            cov = cov * (self.inflation_depth if fitted[i] else self.inflation)**2
             T[i], sr[i], st[i] = Ti, np.sqrt(np.trace(cov[:3, :3])), np.sqrt(np.trace(cov[3:, 3:]))
             # floor the std devs (the GN covariance is optimistic about correlated errors) in its eigenbasis
             w, V = np.linalg.eigh(cov + np.diag(floor**2))
             info[i] = V @ np.diag(1 / w) @ V.T
-        return Prediction(T, sr, st, info, inl)
+        return Prediction(T, sr, st, info, inl, fitted)
 
     def to_bytes(self) -> bytes:
         buf = io.BytesIO()
         torch.save({"config": self.config.model_dump(), "head": self.head.state_dict(), "centre": self.centre,
-                    "scale": self.scale, "size": self.size, "inflation": self.inflation, "stats": self.stats}, buf)
+                    "scale": self.scale, "size": self.size, "inflation": self.inflation, "stats": self.stats,
+                    "inflation_depth": self.inflation_depth}, buf)
         return buf.getvalue()
 
     @classmethod
@@ -233,7 +318,8 @@ class Localizer:
         config = LocalizerConfig(**d["config"])
         head = CoordinateHead(config.head_width) if config.model == "coordinates" else PoseHead()
         head.load_state_dict(d["head"])
-        return cls(config, head.eval(), d["centre"], d["scale"], tuple(d["size"]), d["inflation"], d["stats"])
+        return cls(config, head.eval(), d["centre"], d["scale"], tuple(d["size"]), d["inflation"], d["stats"],
+                   d["inflation_depth"])
 
 
 def train_localizer(frames: list, up: np.ndarray, config: LocalizerConfig) -> Localizer:
@@ -277,9 +363,12 @@ def train_localizer(frames: list, up: np.ndarray, config: LocalizerConfig) -> Lo
     stats |= {"seconds_training": time.perf_counter() - t1, "final_loss": float(loss.detach())}
     loc = Localizer(config, head.eval(), centre, scale, size, 1.0, stats)
     if len(held):
-        loc.inflation = _calibrate(loc, images[held], poses[held], scale_intrinsics(
-            frames[0][3], (frames[0][0].shape[1], frames[0][0].shape[0]), size))
-    stats |= {"seconds_total": time.perf_counter() - t0, "inflation": loc.inflation}
+        K = scale_intrinsics(frames[0][3], (frames[0][0].shape[1], frames[0][0].shape[0]), size)
+        loc.inflation = _calibrate(loc, images[held], poses[held], K)
+        if config.model == "coordinates":
+            loc.inflation_depth = _calibrate(loc, images[held], poses[held], K, coords[held])
+    stats |= {"seconds_total": time.perf_counter() - t0, "inflation": loc.inflation,
+              "inflation_depth": loc.inflation_depth}
     log.info("localizer (%s): %d frames + %d renders, trained in %.0f s", config.model, stats["frames"],
              stats["renders"] - config.calibration_renders, stats["seconds_total"])
     return loc
@@ -308,12 +397,20 @@ def _pose_step(poses: np.ndarray, centre: np.ndarray, scale: float, config: Loca
     return step
 
 
-def _calibrate(loc: Localizer, images: np.ndarray, poses: np.ndarray, K: np.ndarray) -> float:
-    """Median over held-out views of (true error / predicted σ), rotation and translation together."""
-    pred = loc.predict(list(images), [K] * len(images))
+def _calibrate(loc: Localizer, images: np.ndarray, poses: np.ndarray, K: np.ndarray,
+               coords: np.ndarray | None = None) -> float:
+    """Median over held-out views of (true error / predicted σ), rotation and translation together.
+    With the views' cell ``coords``, poses are fitted to their depth (one depth pixel per cell)."""
+    depths = K_cells = None
+    if coords is not None:  # calibrated whether or not this config uses depth (the same model may)
+        loc = replace(loc, config=loc.config.model_copy(update={"use_depth": True}))
+        depths = [np.nan_to_num(transform(np.linalg.inv(T), X.reshape(-1, 3))[:, 2].reshape(X.shape[:2]))
+                  for T, X in zip(poses, coords)]
+        K_cells = [scale_intrinsics(K, (images.shape[2], images.shape[1]), depths[0].shape[::-1])] * len(images)
+    pred = loc.predict(list(images), [K] * len(images), depths, K_cells)
     ratios = []
     for i, T in enumerate(pred.T_world_cam):
-        if np.isfinite(T).all():
+        if np.isfinite(T).all() and pred.depth_fit[i] == (coords is not None):
             E = np.linalg.inv(poses[i]) @ T
             ratios += [np.linalg.norm(E[:3, 3]) / pred.sigma_trans[i], rotation_angle(E[:3, :3]) / pred.sigma_rot[i]]
     return float(max(np.median(ratios), 1.0)) if ratios else 1.0

@@ -390,7 +390,8 @@ def localizer_report(tracks, seeds: Seeds, result, prior_ids: dict[int, int], co
     videos = {}
     for t in tracks[1:]:
         keys = [kf.key for kf in t.keyframes if kf.key in seeds.prediction]
-        row = {"keyframes": len(t.keyframes), "seeded": len(keys), "placed": t.name in seeds.placement,
+        row = {"keyframes": len(t.keyframes), "seeded": len(keys), "fitted_to_depth": len(seeds.depth_fit & set(keys)),
+               "placed": t.name in seeds.placement,
                "support": seeds.support.get(t.name, (0, 0))[0], "priors_accepted": sum(k in accepted for k in keys),
                "median_sigma_m": float(np.median([seeds.prediction[k][3] for k in keys])) if keys else None,
                "median_sigma_deg": float(np.degrees(np.median([seeds.prediction[k][2] for k in keys]))) if keys else None}

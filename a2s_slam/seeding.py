@@ -48,11 +48,15 @@ def up_direction(walk) -> np.ndarray:
 
 def cached_localizer(ws, walk, config) -> Localizer:
     """The localizer of the walkthrough ``walk`` (a pipeline Track), trained or read from the cache
-    (keyed by the walkthrough's checksum and the localizer and odometry configs)."""
-    rel = (f"registration/cache/localizer-{walk.name}-{walk.checksum[:12]}-{config_hash(config.localizer)}-"
+    (keyed by the walkthrough's checksum and the localizer and odometry configs; ``use_depth`` only
+    chooses how a trained localizer solves for poses, so it is not part of the key)."""
+    trained_as = config.localizer.model_copy(update={"use_depth": True})
+    rel = (f"registration/cache/localizer-{walk.name}-{walk.checksum[:12]}-{config_hash(trained_as)}-"
            f"{config_hash(config.odometry)}.pt")
     if (ws.path / rel).is_file():
-        return Localizer.from_bytes((ws.path / rel).read_bytes())
+        loc = Localizer.from_bytes((ws.path / rel).read_bytes())
+        loc.config = config.localizer
+        return loc
     loc = train_localizer(walkthrough_frames(walk, config.localizer), up_direction(walk), config.localizer)
     ws.write_file(rel, loc.to_bytes())
     return loc
@@ -63,6 +67,7 @@ class Seeds:
         self.prediction: dict[int, tuple] = {}  # keyframe key -> (T_world_cam, information, σ_rot, σ_trans)
         self.placement: dict[str, np.ndarray] = {}  # video -> T_world_odom
         self.support: dict[str, tuple[int, int]] = {}  # video -> (keyframes agreeing, keyframes seeded)
+        self.depth_fit: set[int] = set()  # keyframe keys whose seed was fitted to their depth
 
     def placed_keyframes(self, tracks) -> dict[int, np.ndarray]:
         """Keyframe key -> seeded pose (the placement moved by the video's odometry)."""
@@ -78,11 +83,14 @@ def seed_videos(loc: Localizer, tracks, config: LocalizerConfig, tolerance_m: fl
         task = bar.add_task("localizing keyframes", total=sum(len(t.keyframes) for t in tracks[1:]))
         for t in tracks[1:]:
             frames = [t.video.read(kf.index) for kf in t.keyframes]
-            pred: Prediction = loc.predict([f.rgb for f in frames], [f.K_rgb for f in frames])
+            pred: Prediction = loc.predict([f.rgb for f in frames], [f.K_rgb for f in frames],
+                                           [f.depth for f in frames], [f.K_depth for f in frames])
             found = [k for k in range(len(frames)) if np.isfinite(pred.T_world_cam[k]).all()]
             for k in found:
                 seeds.prediction[t.keyframes[k].key] = (pred.T_world_cam[k], pred.information[k],
                                                         float(pred.sigma_rot[k]), float(pred.sigma_trans[k]))
+                if pred.depth_fit[k]:
+                    seeds.depth_fit.add(t.keyframes[k].key)
             bar.advance(task, len(frames))
             odo = [t.odometry.T_odom_cam[t.keyframes[k].index] for k in found]
             hyps = [pred.T_world_cam[k] @ np.linalg.inv(odo[n]) for n, k in enumerate(found)]

@@ -10,7 +10,7 @@ error after one rigid alignment of all frames, their mean over the videos other 
 walkthrough, the ATE, and which videos stayed unregistered.
 
     python bench/bench_ablation.py --dataset 7scenes|synthetic [--variants a,b,...] [--set KEY=VALUE ...] [--reuse]
-        # -> bench/results/ablation_<dataset>.json
+        [--tag NAME]  # -> bench/results/ablation_<dataset>[-NAME].json
 """
 
 from __future__ import annotations
@@ -69,6 +69,7 @@ def main() -> None:
     p.add_argument("--variants", default=",".join(VARIANTS))
     p.add_argument("--set", action="append", default=[], dest="overrides")
     p.add_argument("--reuse", action="store_true", help="keep the workspace of an earlier run (and its caches)")
+    p.add_argument("--tag", default="", help="results in ablation_<dataset>-<tag>.json")
     args = p.parse_args()
     setup_logging()
     work = ROOT / "bench" / "work" / f"ablation-{args.dataset}"
@@ -93,7 +94,7 @@ def main() -> None:
         print(f"{name}: rotation {row['mean_rotation_deg']:.2f} deg, translation {100 * row['mean_translation_m']:.1f} cm, "
               f"ATE {100 * row['ate_rmse_m']:.1f} cm, {row['registered']}/{row['videos']} registered, {seconds:.0f} s",
               flush=True)
-        path = ROOT / "bench" / "results" / f"ablation_{args.dataset}.json"
+        path = ROOT / "bench" / "results" / f"ablation_{args.dataset}{'-' + args.tag if args.tag else ''}.json"
         path.write_text(json.dumps(out, indent=1))  # after every variant: an interrupted run keeps what it has
     print("wrote", path)
 

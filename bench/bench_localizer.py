@@ -3,19 +3,20 @@
 Training: source frames 0-598 (300 frames) with their reference poses, plus renders of their fused
 scan; test: frames 600-998 (every 2nd stored frame: 100 frames), never seen in training. Reported per
 model (``absolute``: pose regression, the reference's design; ``coordinates``: scene coordinates +
-PnP): median translation and rotation error, the share within 0.25 m / 10° and 5 cm / 5°, the
+PnP, and the same model fitted to the test frame's depth, ``coordinates+depth``): median translation and rotation error, the share within 0.25 m / 10° and 5 cm / 5°, the
 correlation of the predicted σ with the error, training time and inference ms/frame. Beside them, in
 the same run: the best constant prediction and the oracle nearest training pose (what perfect image
 retrieval over the training frames would give). Published figures for context (averages over the 7
 scenes, not this split): PoseNet 0.44 m / 10.4°, MapNet 0.21 m / 7.8° (RedKitchen alone: 0.23 m / 4.9°).
 
     python bench/bench_localizer.py [--models absolute,coordinates] [--set KEY=VALUE ...] [--tag NAME]
-        # -> bench/results/localizer_7scenes[-NAME].json
+        # -> bench/results/localizer_7scenes[-NAME].json; trained models kept in bench/work
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import platform
@@ -30,7 +31,7 @@ sys.path.insert(0, str(ROOT))
 from a2s_slam.capture import open_capture  # noqa: E402
 from a2s_slam.config import load_config  # noqa: E402
 from a2s_slam.geometry import project_to_so3, rotation_angle  # noqa: E402
-from a2s_slam.localizer import LocalizerConfig, train_localizer  # noqa: E402
+from a2s_slam.localizer import Localizer, LocalizerConfig, train_localizer  # noqa: E402
 from a2s_slam.log import setup_logging  # noqa: E402
 
 DATA = ROOT.parent / "shared" / "data" / "7scenes-redkitchen"
@@ -75,6 +76,21 @@ def baselines(train, test) -> dict:
             "oracle_nearest_training_pose": summary(*errors(nearest, test))}
 
 
+def trained(train, up, config: LocalizerConfig) -> Localizer:
+    """The localizer for ``config``, trained once and kept in bench/work (its training stats with it)."""
+    key = hashlib.sha1(json.dumps(config.model_dump(exclude={"use_depth"}),
+                                  sort_keys=True).encode()).hexdigest()[:12]
+    path = ROOT / "bench" / "work" / f"localizer-7scenes-{config.model}-{key}.pt"
+    if path.exists():
+        loc = Localizer.from_bytes(path.read_bytes())
+        loc.config = config
+        return loc
+    loc = train_localizer(train, up, config)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(loc.to_bytes())
+    return loc
+
+
 def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--models", default="absolute,coordinates")
@@ -93,17 +109,21 @@ def main() -> None:
            "baselines": baselines(train, test), "models": {}}
     for model in args.models.split(","):
         config = load_config(LocalizerConfig, None, args.overrides + [f"model={model}"])
-        loc = train_localizer(train, up, config)
-        t0 = time.perf_counter()
-        pred = loc.predict([f[0] for f in test], [f[3] for f in test])
-        ms = (time.perf_counter() - t0) / len(test) * 1000
-        t, r = errors(pred.T_world_cam, test)
-        ok = np.isfinite(t) & (t > 0)
-        out["models"][model] = summary(t, r) | {
-            "sigma_error_log_correlation_m": float(np.corrcoef(np.log(pred.sigma_trans[ok]), np.log(t[ok]))[0, 1]),
-            "median_sigma_m": float(np.median(pred.sigma_trans[ok])),
-            "inference_ms_per_frame": ms, "training": loc.stats, "config": config.model_dump()}
-        print(model, json.dumps(out["models"][model] | {"training": None, "config": None}))
+        loc = trained(train, up, config)
+        # the coordinates model twice: from the image alone (PnP) and with the frame's depth (rigid fit)
+        for name, depth in [(model, False)] + [(model + "+depth", True)] * (model == "coordinates"):
+            t0 = time.perf_counter()
+            pred = loc.predict([f[0] for f in test], [f[3] for f in test], *(
+                ([f[2] for f in test], [f[4] for f in test]) if depth else ()))
+            ms = (time.perf_counter() - t0) / len(test) * 1000
+            t, r = errors(pred.T_world_cam, test)
+            ok = np.isfinite(t) & (t > 0)
+            out["models"][name] = summary(t, r) | {
+                "sigma_error_log_correlation_m": float(np.corrcoef(np.log(pred.sigma_trans[ok]), np.log(t[ok]))[0, 1]),
+                "median_sigma_m": float(np.median(pred.sigma_trans[ok])),
+                "fitted_to_depth": float(pred.depth_fit.mean()),
+                "inference_ms_per_frame": ms, "training": loc.stats, "config": config.model_dump()}
+            print(name, json.dumps(out["models"][name] | {"training": None, "config": None}))
     print("baselines", json.dumps(out["baselines"]))
     path = ROOT / "bench" / "results" / f"localizer_7scenes{'-' + args.tag if args.tag else ''}.json"
     path.write_text(json.dumps(out, indent=1))

@@ -95,6 +95,8 @@ localizer:
   weight_decay: 0.0001
   pnp_reprojection_px: 6.0
   min_pnp_inliers: 30
+  use_depth: true
+  rigid_inlier_m: 0.1
   seed: 0
   torch_threads: 2
   prior_sigma_floor_m: 0.05

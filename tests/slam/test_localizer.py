@@ -5,18 +5,28 @@ round-trips through bytes."""
 
 from __future__ import annotations
 
+import gtsam
 import numpy as np
 import pytest
 
 from a2s_slam.capture import open_capture
 from a2s_slam.geometry import rotation_angle
-from a2s_slam.localizer import Localizer, LocalizerConfig, train_localizer
+from a2s_slam.localizer import (
+    Localizer,
+    LocalizerConfig,
+    kabsch,
+    pose_from_depth_coordinates,
+    rigid_covariance,
+    train_localizer,
+)
 from a2s_slam.localizer_views import (
     ScanRenderer,
+    camera_rays,
     fuse_scan,
     look_rotation,
     scale_intrinsics,
 )
+from a2s_slam.pointcloud import transform
 from a2s_slam.synth.generate import generate
 from a2s_slam.synth.presets import get_preset
 
@@ -92,6 +102,15 @@ def test_tiny_localizer_beats_a_constant_prediction(tiny, model):
     t, r = placed(loc, held)
     t0, r0 = constant_prediction(walk, held)
     assert t < 0.6 * t0 and r < 0.5 * r0, (t, r, t0, r0)
+    if model == "coordinates":  # with depth: a pose only where 30 cells agree with it within 10 cm,
+        # and those poses far better than PnP's. Seeds 0 and 1 on this world: 3-4 of the 20 held-out
+        # frames placed, at 0.07-0.14 of the constant's translation error and 0.05-0.08 of its
+        # rotation error (PnP: 0.29-0.35 and 0.13-0.15 on all of them)
+        pred = loc.predict([f[0] for f in held], [f[3] for f in held], [f[2] for f in held], [f[4] for f in held])
+        found = np.isfinite(pred.T_world_cam).all(axis=(1, 2))
+        assert found.sum() >= 2 and (pred.depth_fit == found).all()
+        t, r = errors(pred.T_world_cam[found], [f for f, ok in zip(held, found) if ok])
+        assert t < 0.3 * t0 and r < 0.25 * r0, (t, r, t0, r0)
     t, r = placed(loc, others)
     t0, r0 = constant_prediction(walk, others)
     assert r < 0.7 * r0, (t, r, t0, r0)
@@ -127,3 +146,29 @@ def test_look_rotation_is_a_right_handed_camera_with_up_at_the_top():
     np.testing.assert_allclose(R[:, 1], [0, 0, -1], atol=1e-12)  # image y (down) is world -z
     K = scale_intrinsics(np.array([[100.0, 0, 49.5], [0, 100, 29.5], [0, 0, 1]]), (100, 60), (200, 120))
     np.testing.assert_allclose(K[:2, 2], [99.5, 59.5])  # pixel centres stay pixel centres
+
+
+def test_a_rigid_fit_to_depth_finds_the_pose_through_half_outliers_with_a_true_covariance():
+    """The RGB-D solver: cells' depth points against their predicted coordinates, 3 cm noise on half
+    of them and the other half metres off. RANSAC + least squares recovers the pose, and the stated
+    covariance matches the spread of least-squares fits over fresh noise."""
+    rng = np.random.default_rng(1)
+    K = np.array([[200.0, 0, 127.5], [0, 200, 95.5], [0, 0, 1]])
+    rays = camera_rays(K, (256, 192))[4::8, 4::8]
+    z = rng.uniform(1, 3, rays.shape[:2])
+    z[:3] = 0  # no depth on three rows of cells
+    T = gtsam.Pose3.Expmap(np.array([0.1, -0.2, 0.3, 1.0, 2.0, 0.5])).matrix()
+    P = (rays * z[..., None]).reshape(-1, 3)
+    X = transform(T, P) + rng.normal(0, 0.03, P.shape)
+    wrong = rng.random(len(X)) < 0.5
+    X[wrong] += rng.normal(0, 1.0, (wrong.sum(), 3))
+    T_fit, _, inliers = pose_from_depth_coordinates(X.reshape(rays.shape), rays, z, LocalizerConfig())
+    assert np.linalg.norm(T_fit[:3, 3] - T[:3, 3]) < 0.01 and rotation_angle(T[:3, :3].T @ T_fit[:3, :3]) < 0.005
+    valid = (z > 0).ravel()
+    assert 0.4 * valid.sum() < inliers < 0.6 * valid.sum()
+    fits = [gtsam.Pose3.Logmap(gtsam.Pose3(np.linalg.inv(T) @ kabsch(
+        P[valid], transform(T, P[valid]) + rng.normal(0, 0.03, (valid.sum(), 3))))) for _ in range(200)]
+    clean = transform(T, P[valid]) + rng.normal(0, 0.03, (valid.sum(), 3))
+    stated = np.sqrt(np.diag(rigid_covariance(T, P[valid], clean)))
+    np.testing.assert_allclose(stated, np.std(fits, axis=0), rtol=0.25)
+    assert pose_from_depth_coordinates(X.reshape(rays.shape), rays, np.zeros_like(z), LocalizerConfig())[0] is None

@@ -287,3 +287,7 @@ def test_localizer_switch_adds_one_prior_per_seeded_keyframe(registered, tmp_pat
     monkeypatch.setattr(seeding, "train_localizer", lambda *a, **k: pytest.fail("the localizer was trained again"))
     again = register(ws, config)
     assert again["localizer"]["priors"] == loc["priors"]
+    assert loc["videos"]["day2"]["fitted_to_depth"] == 0  # the absolute head reads images only
+    # use_depth only chooses how a trained localizer solves for poses: switching it reuses the cache
+    config.localizer = config.localizer.model_copy(update={"use_depth": False})
+    assert register(ws, config)["localizer"]["priors"] == loc["priors"]
