@@ -35,9 +35,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from a2s_slam.config import StrictModel
+from a2s_slam.config import StrictModel, config_hash
 from a2s_slam.features import dense_descriptors
-from a2s_slam.geometry import rotation_angle
+from a2s_slam.geometry import project_to_so3, rotation_angle
 from a2s_slam.localizer_views import (
     CELL,
     camera_rays,
@@ -48,7 +48,7 @@ from a2s_slam.localizer_views import (
     training_views,
 )
 from a2s_slam.log import log, progress
-from a2s_slam.pointcloud import transform
+from a2s_slam.pointcloud import o3d_cloud, transform
 
 
 class LocalizerConfig(StrictModel):
@@ -90,6 +90,11 @@ class LocalizerConfig(StrictModel):
     torch_threads: int = 2
     prior_sigma_floor_m: float = 0.05  # a prior's std dev is at least this ...
     prior_sigma_floor_deg: float = 2.0  # ... and this, however certain the localizer is
+
+    def training_hash(self) -> str:
+        """What a trained localizer is cached under: every field but ``use_depth``, which only chooses
+        how a trained localizer solves for poses (both of its calibrations are made in training)."""
+        return config_hash(self.model_copy(update={"use_depth": True}))
 
 
 @dataclass
@@ -198,9 +203,8 @@ def pose_from_coordinates(coords: np.ndarray, K: np.ndarray, size, config: Local
 def kabsch(P: np.ndarray, X: np.ndarray) -> np.ndarray:
     """The rigid T (4x4) minimising sum |T P - X|^2 (Umeyama without scale)."""
     mp, mx = P.mean(0), X.mean(0)
-    U, _, Vt = np.linalg.svd((X - mx).T @ (P - mp))
     T = np.eye(4)
-    T[:3, :3] = U @ np.diag([1, 1, np.linalg.det(U @ Vt)]) @ Vt
+    T[:3, :3] = project_to_so3((X - mx).T @ (P - mp))
     T[:3, 3] = mx - T[:3, :3] @ mp
     return T
 
@@ -229,7 +233,7 @@ def pose_from_depth_coordinates(coords: np.ndarray, rays: np.ndarray, z: np.ndar
     o3d.utility.random.seed(config.seed)
     pair = o3d.utility.Vector2iVector(np.repeat(np.arange(len(P))[:, None], 2, 1))
     res = o3d.pipelines.registration.registration_ransac_based_on_correspondence(
-        _cloud(P), _cloud(X), pair, config.rigid_inlier_m,
+        o3d_cloud(P), o3d_cloud(X), pair, config.rigid_inlier_m,
         o3d.pipelines.registration.TransformationEstimationPointToPoint(False), 3, [],
         o3d.pipelines.registration.RANSACConvergenceCriteria(2000, 0.999))
     T = np.asarray(res.transformation)
@@ -240,10 +244,6 @@ def pose_from_depth_coordinates(coords: np.ndarray, rays: np.ndarray, z: np.ndar
         T = kabsch(P[keep], X[keep])
     keep = np.linalg.norm(transform(T, P) - X, axis=1) < config.rigid_inlier_m
     return T, rigid_covariance(T, P[keep], X[keep]), int(keep.sum())
-
-
-def _cloud(points: np.ndarray) -> o3d.geometry.PointCloud:
-    return o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
 
 
 # ---- the trained localizer ------------------------------------------------------------------------

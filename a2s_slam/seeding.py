@@ -50,8 +50,7 @@ def cached_localizer(ws, walk, config) -> Localizer:
     """The localizer of the walkthrough ``walk`` (a pipeline Track), trained or read from the cache
     (keyed by the walkthrough's checksum and the localizer and odometry configs; ``use_depth`` only
     chooses how a trained localizer solves for poses, so it is not part of the key)."""
-    trained_as = config.localizer.model_copy(update={"use_depth": True})
-    rel = (f"registration/cache/localizer-{walk.name}-{walk.checksum[:12]}-{config_hash(trained_as)}-"
+    rel = (f"registration/cache/localizer-{walk.name}-{walk.checksum[:12]}-{config.localizer.training_hash()}-"
            f"{config_hash(config.odometry)}.pt")
     if (ws.path / rel).is_file():
         loc = Localizer.from_bytes((ws.path / rel).read_bytes())

@@ -16,7 +16,6 @@ scenes, not this split): PoseNet 0.44 m / 10.4°, MapNet 0.21 m / 7.8° (RedKitc
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import os
 import platform
@@ -78,9 +77,7 @@ def baselines(train, test) -> dict:
 
 def trained(train, up, config: LocalizerConfig) -> Localizer:
     """The localizer for ``config``, trained once and kept in bench/work (its training stats with it)."""
-    key = hashlib.sha1(json.dumps(config.model_dump(exclude={"use_depth"}),
-                                  sort_keys=True).encode()).hexdigest()[:12]
-    path = ROOT / "bench" / "work" / f"localizer-7scenes-{config.model}-{key}.pt"
+    path = ROOT / "bench" / "work" / f"localizer-7scenes-{config.model}-{config.training_hash()}.pt"
     if path.exists():
         loc = Localizer.from_bytes(path.read_bytes())
         loc.config = config
