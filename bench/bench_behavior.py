@@ -8,7 +8,7 @@ models with the named config and writes bench/results/behavior_<part>[-TAG].json
     python bench/bench_behavior.py dog [--methods ours,gaussian,one_stage] [--set ...]
     python bench/bench_behavior.py speed [--checkpoint DIR]   # default: the synthetic table's ours model
     python bench/bench_behavior.py oracle [--trials 3]   # the synthetic table's bound: the simulator itself
-    python bench/bench_behavior.py goal [--extra-worlds N] [--set ...]  # the goal stage trained alone
+    python bench/bench_behavior.py goal [--extra-worlds N] [--places] [--set ...]  # the goal stage trained alone
 """
 
 from __future__ import annotations
@@ -43,6 +43,7 @@ from a2s_behavior.evaluate import (
     path_error,
 )
 from a2s_behavior.model import BehaviorModel, window_stats
+from a2s_behavior.nets import GoalDenoiser
 from a2s_behavior.train import Batches, load, optimizer, training_hash
 from a2s_slam.config import load_config
 from a2s_slam.log import setup_logging
@@ -219,18 +220,33 @@ def goal_only(args, cfg):
     train, test = datasets.load_split(d)
     for seed in range(2, 2 + args.extra_worlds):
         train += synthetic.simulate_world(40, d.frames, seed=seed, days=10, fps=d.fps)[:32]
+    if args.places and args.extra_worlds:
+        raise SystemExit("goal: --places reads the table's world only; leave out --extra-worlds")
     w, wt = windows_of(cfg, train), test_windows(cfg, test)
     spec = d.spec(ego=cfg.model.frame == "ego")
     bt, bte = Batches(w, spec, cfg.model.use_scene), Batches(wt, spec, cfg.model.use_scene)
     torch.manual_seed(cfg.train.seed)
     model = BehaviorModel(cfg, window_stats(w, cfg, bt.channels))
+    if args.places:  # an oracle input: the goal denoiser also reads where the day's four places are
+        places = synthetic.world_places(d.videos, d.frames, seed=d.world_seed, days=d.days, fps=d.fps)
+        model.goal_net = GoalDenoiser(3, model.codes.dim + 8, hidden=cfg.model.goal_hidden)
+    extra = {"train": places_in_ego(w, places), "test": places_in_ego(wt, places[d.videos - d.test_videos:])} \
+        if args.places else {}
     opt, sched = optimizer(model.parameters(), cfg)  # only the goal stage's encoders and denoiser get gradients
+
+    def goal_condition(b, part: str, idx, repeat: int = 1):
+        """ω for the goal stage of windows ``idx`` of ``part`` (train or test), with ``--places`` the places."""
+        c = model.conditions(b, repeat)("goal")
+        if part not in extra:
+            return c
+        return torch.cat([c, extra[part][torch.as_tensor(idx)].repeat_interleave(repeat, 0)], 1)
     rng = np.random.default_rng(cfg.train.seed)
     t0 = time.time()
     model.train()
     for step in range(cfg.train.steps):
-        b = model.prepare(bt(rng.choice(len(w), cfg.train.batch)))
-        loss = model.diffusion.loss(model.goal_net, b["goal"], drop_prob=diff.cond_drop, cond=model.conditions(b)("goal"))
+        idx = rng.choice(len(w), cfg.train.batch)
+        b = model.prepare(bt(idx))
+        loss = model.diffusion.loss(model.goal_net, b["goal"], drop_prob=diff.cond_drop, cond=goal_condition(b, "train", idx))
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
@@ -241,24 +257,34 @@ def goal_only(args, cfg):
     train_s = time.time() - t0
     model.eval()
 
-    def minade(batches, windows, idx, seed):
+    def minade(batches, windows, idx, seed, part):
         """The goal as ``model.sample`` draws it (the goal sampler), without the path and body."""
         with torch.no_grad():
             b = model.prepare(batches(idx))
-            n = model.diffusion.sample(model.goal_net, (len(idx) * e.k, 3), cond=model.conditions(b, e.k)("goal"),
+            n = model.diffusion.sample(model.goal_net, (len(idx) * e.k, 3), cond=goal_condition(b, part, idx, e.k),
                                        method=diff.goal_sampler, guidance=diff.guidance, ddim_steps=diff.ddim_steps,
                                        clip=diff.clip_x0, generator=torch.Generator().manual_seed(seed))
             goal = model.norm["goal"].inverse(n).view(len(idx), e.k, 3).numpy()
         return float(goal_error(goal, windows.goal[idx]).mean())
     idx = evaluated_windows(len(wt), e.max_windows)
-    test_runs = [minade(bte, wt, idx, 1000 * trial) for trial in range(args.trials)]
-    on_train = minade(bt, w, np.random.default_rng(5).choice(len(w), 200, replace=False), 7)
+    test_runs = [minade(bte, wt, idx, 1000 * trial, "test") for trial in range(args.trials)]
+    on_train = minade(bt, w, np.random.default_rng(5).choice(len(w), 200, replace=False), 7, "train")
     print(f"goal minADE {np.mean(test_runs):.3f} ± {np.std(test_runs):.3f} m on test windows, {on_train:.3f} m on "
           f"training windows; {len(w)} training windows, trained in {train_s:.0f} s", flush=True)
-    return {"config": cfg.model_dump(mode="json"), "extra_worlds": args.extra_worlds, "train_windows": len(w),
+    return {"config": cfg.model_dump(mode="json"), "extra_worlds": args.extra_worlds, "places": args.places,
+            "train_windows": len(w),
             "train_s": train_s, "goal": {"mean": float(np.mean(test_runs)), "std": float(np.std(test_runs)),
                                          "trials": test_runs, "windows": len(idx), "k": e.k},
             "goal_on_training_windows": on_train}
+
+
+def places_in_ego(w, places: list) -> torch.Tensor:
+    """(N, 8) each window's day's four places (x, y per place, PLACES order) in its ego frame, / 2 m;
+    ``places[i]``: the (4, 2) places of the video of motion i."""
+    P = np.stack([places[int(m)] for m in w.motion])
+    P = np.concatenate([P, np.zeros((*P.shape[:2], 1))], -1)
+    ego = np.stack([to_frame(T[None], x[None])[0] for T, x in zip(w.T_world_ego, P)])[..., :2]
+    return torch.as_tensor(ego.reshape(len(w), -1) / 2.0, dtype=torch.float32)
 
 
 def _tag(args) -> str:
@@ -275,6 +301,8 @@ def main():
     p.add_argument("--repeats", type=int, default=10)
     p.add_argument("--trials", type=int, default=3, help="oracle, goal: trials (oracle: each K rollouts per window)")
     p.add_argument("--extra-worlds", type=int, default=0, help="goal: add 32 videos of each of this many other worlds")
+    p.add_argument("--places", action="store_true", help="goal: the denoiser also reads the day's four places "
+                   "(an oracle input: the ego positions of the bowl, bed, sofa and window)")
     p.add_argument("--guidance", default="1.0,0.7,0.4", help="eth-ucy-val: guidance scales tried")
     p.add_argument("--clip", default="5,none", help="eth-ucy-val: x0 bounds tried (none: unbounded)")
     p.add_argument("--goal-pool", default="0", help="eth-ucy-val: goal pools tried (diffusion.goal_pool; 0: off)")

@@ -99,6 +99,13 @@ def simulate_world(videos: int, frames: int, seed: int = 0, days: int | None = N
     return out
 
 
+def world_places(videos: int, frames: int, seed: int = 0, days: int | None = None, agent: str = "cat",
+                 fps: float = 10.0) -> list[np.ndarray]:
+    """(4, 2) floor positions of the places of interest (``home.PLACES``: bowl, bed, sofa, window) of each
+    agent video's day, in ``simulate_world``'s order: what the policy walks to, hidden from the motion."""
+    return [scene.places for _, _, scene, _ in _world(videos, frames, seed, days, agent, fps)]
+
+
 def oracle_futures(starts: dict[int, list[int]], k: int, future: int, videos: int, frames: int, seed: int = 0,
                    days: int | None = None, agent: str = "cat", fps: float = 10.0, rollout_seed: int | None = 0) -> dict:
     """What the simulator itself predicts: for agent video ``i`` (0-based, as ``simulate_world`` orders

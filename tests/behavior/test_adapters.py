@@ -269,3 +269,20 @@ def test_synthetic_oracle_replays_the_truth_and_branches_from_it():
         spread.append(np.linalg.norm(b[1:, -1] - b[:1, -1], axis=-1).max())
     # fresh randomness: where the agent decides something, the rollouts part from each other
     assert max(spread) > 0.3, spread
+
+
+def test_synthetic_world_places_are_where_the_agent_dwells():
+    """``world_places``: each agent video's four places, in ``simulate_world``'s order; the agent
+    starts every video at one of them, and where it stands still it is within 0.5 m of one far more
+    often than where it walks (seed 5: 42-69 % of its still frames against 9-17 % of the others)."""
+    from a2s_behavior.adapters.synthetic import simulate_world, world_places
+
+    motions = simulate_world(3, 600, seed=5, days=2)
+    places = world_places(3, 600, seed=5, days=2)
+    assert len(places) == len(motions) and all(p.shape == (4, 2) for p in places)
+    for m, p in zip(motions, places):
+        xy = m.T_world_agent[:, :2, 3]
+        assert np.linalg.norm(p - xy[0], axis=1).min() < 0.05  # a video starts at a place
+        still = np.linalg.norm(np.diff(xy, axis=0), axis=1) < 1e-3
+        near_place = np.linalg.norm(xy[1:, None] - p[None], axis=-1).min(1) < 0.5
+        assert near_place[still].mean() > 2 * near_place[~still].mean()
