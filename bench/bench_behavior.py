@@ -4,7 +4,7 @@ models with the named config and writes bench/results/behavior_<part>[-TAG].json
 
     python bench/bench_behavior.py synthetic [--methods ours,gaussian,...] [--set KEY=VALUE ...] [--tag T]
     python bench/bench_behavior.py eth-ucy [--scenes eth,hotel,univ,zara1,zara2] [--set ...]
-    python bench/bench_behavior.py eth-ucy-val [--scenes eth]  # sampling settings chosen on training files
+    python bench/bench_behavior.py eth-ucy-val [--scenes eth] [--holdout hotel]  # settings chosen on training files
     python bench/bench_behavior.py dog [--methods ours,gaussian,one_stage] [--set ...]
     python bench/bench_behavior.py speed [--checkpoint DIR]   # default: the synthetic table's ours model
     python bench/bench_behavior.py oracle [--trials 3]   # the synthetic table's bound: the simulator itself
@@ -30,6 +30,7 @@ sys.path.insert(0, str(ROOT))
 os.chdir(ROOT)
 from a2s_behavior import datasets
 from a2s_behavior.adapters import synthetic
+from a2s_behavior.adapters.eth_ucy import SCENES
 from a2s_behavior.cli import fit, table, test_windows, usable_motions, windows_of
 from a2s_behavior.config import BehaviorConfig, variant
 from a2s_behavior.encode import heading_in, to_frame
@@ -119,22 +120,32 @@ def eth_ucy(args, cfg):
 def eth_ucy_val(args, cfg):
     """The sampling settings (guidance scale, x0 bound, goal pool) chosen without the test scenes: one fold's
     model (``--scenes``, default eth) trained on the first 80 % of each of its training files (by a
-    pedestrian's first timestamp) and evaluated on 1,000 evenly spaced 8 + 12 windows of the last 20 %."""
+    pedestrian's first timestamp) and evaluated on 1,000 evenly spaced 8 + 12 windows of the last 20 %;
+    with ``--holdout SCENE``, trained without that scene's files and evaluated on 1,000 of their windows
+    (a new place, as the leave-one-out protocol tests)."""
     scene = args.scenes.split(",")[0]
     c = cfg.model_copy(deep=True)
     c.data.scene = scene
     motions, _ = datasets.load_split(c.data)
     train, val = [], []
-    for source in sorted({m.source for m in motions}):
-        mine = [m for m in motions if m.source == source]
-        cut = np.quantile([m.timestamps[0] for m in mine], 0.8)
-        for m in mine:
-            (train if m.timestamps[0] < cut else val).append(m)
-    model = fit(c, model_dir(WORK / "behavior-eth-ucy", f"val-{scene}", c), train)
+    if args.holdout:  # across scenes, as the protocol tests: another scene's files held out whole
+        if args.holdout == scene or args.holdout not in SCENES:
+            raise SystemExit(f"--holdout: one of the fold's training scenes ({', '.join(sorted(set(SCENES) - {scene}))})")
+        for m in motions:
+            (val if Path(m.source).stem in SCENES[args.holdout] else train).append(m)
+    else:  # within each file: its last 20 % of pedestrians
+        for source in sorted({m.source for m in motions}):
+            mine = [m for m in motions if m.source == source]
+            cut = np.quantile([m.timestamps[0] for m in mine], 0.8)
+            for m in mine:
+                (train if m.timestamps[0] < cut else val).append(m)
+    name = f"val-{scene}" + (f"-without-{args.holdout}" if args.holdout else "")
+    model = fit(c, model_dir(WORK / "behavior-eth-ucy", name, c), train)
     w = windows_of(c, usable_motions(c, val), stride=1)
     w = w.take(evaluated_windows(len(w), 1000))  # evenly spaced, to keep the grid minutes
     batches = Batches(w, c.data.spec(), False)
-    out = {"config": c.model_dump(mode="json"), "fold": scene, "train_tracks": len(train), "val_tracks": len(val),
+    out = {"config": c.model_dump(mode="json"), "fold": scene, "holdout": args.holdout, "train_tracks": len(train),
+           "val_tracks": len(val),
            "windows": len(w), "grid": []}
     grid = itertools.product((float(g) for g in args.guidance.split(",")),
                              (None if x == "none" else float(x) for x in args.clip.split(",")),
@@ -306,6 +317,8 @@ def main():
     p.add_argument("--guidance", default="1.0,0.7,0.4", help="eth-ucy-val: guidance scales tried")
     p.add_argument("--clip", default="5,none", help="eth-ucy-val: x0 bounds tried (none: unbounded)")
     p.add_argument("--goal-pool", default="0", help="eth-ucy-val: goal pools tried (diffusion.goal_pool; 0: off)")
+    p.add_argument("--holdout", default="", help="eth-ucy-val: validate on this other scene's files, held out "
+                   "of training whole (default: the last 20 %% of each training file)")
     p.add_argument("--no-control", action="store_true", help="synthetic, dog: the free table only (no path given "
                    "the goal, no body given the path)")
     p.add_argument("--set", action="append", default=[], dest="overrides")
