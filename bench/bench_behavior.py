@@ -224,15 +224,16 @@ def goal_only(args, cfg):
     ``cfg.train``'s steps, batch and learning rate, on the synthetic table's training videos plus
     ``--extra-worlds`` x 32 videos of other world seeds (2, 3, ...: other furniture moves, other
     randomness); goal minADE (the model's goal sampler, DDPM by default; K samples) on the table's test windows, ``--trials`` trials, and
-    on 200 random training windows (under-fitting vs not generalising)."""
+    on 200 random training windows (under-fitting vs not generalising). With ``--places`` the denoiser also
+    reads where the day's four places are, in the ego frame (an oracle input: the motion does not say)."""
     if cfg.model.method != "hierarchical":
         raise SystemExit(f"goal: model.method must be hierarchical (got {cfg.model.method!r})")
     d, e, diff = cfg.data, cfg.eval, cfg.diffusion
+    if args.places and args.extra_worlds:
+        raise SystemExit("goal: --places reads the table's world only; leave out --extra-worlds")
     train, test = datasets.load_split(d)
     for seed in range(2, 2 + args.extra_worlds):
         train += synthetic.simulate_world(40, d.frames, seed=seed, days=10, fps=d.fps)[:32]
-    if args.places and args.extra_worlds:
-        raise SystemExit("goal: --places reads the table's world only; leave out --extra-worlds")
     w, wt = windows_of(cfg, train), test_windows(cfg, test)
     spec = d.spec(ego=cfg.model.frame == "ego")
     bt, bte = Batches(w, spec, cfg.model.use_scene), Batches(wt, spec, cfg.model.use_scene)
