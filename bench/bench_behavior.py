@@ -295,7 +295,7 @@ def places_in_ego(w, places: list) -> torch.Tensor:
     ``places[i]``: the (4, 2) places of the video of motion i."""
     P = np.stack([places[int(m)] for m in w.motion])
     P = np.concatenate([P, np.zeros((*P.shape[:2], 1))], -1)
-    ego = np.stack([to_frame(T[None], x[None])[0] for T, x in zip(w.T_world_ego, P)])[..., :2]
+    ego = to_frame(w.T_world_ego, P)[..., :2]
     return torch.as_tensor(ego.reshape(len(w), -1) / 2.0, dtype=torch.float32)
 
 
