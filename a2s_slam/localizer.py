@@ -53,15 +53,15 @@ from a2s_slam.pointcloud import o3d_cloud, transform
 
 class LocalizerConfig(StrictModel):
     enabled: bool = False  # a2s-register: train on the walkthrough, seed every other video with it
-    # "coordinates" (scene coordinates + PnP; 7-Scenes held out: 0.23 m / 7.7°) or "absolute" (pose
-    # regression, the reference's design: 0.40 m / 13.5°); bench/bench_localizer.py
+    # "coordinates" (scene coordinates + PnP; 7-Scenes held out: 0.21-0.28 m / 5.4-7.5° over 3 seeds) or
+    # "absolute" (pose regression, the reference's design: 0.40 m / 13.5°); bench/bench_localizer.py
     model: Literal["absolute", "coordinates"] = "coordinates"
     width: int = 256  # image width the localizer sees (height keeps the aspect, a multiple of 32)
     max_frames: int = 300  # walkthrough frames used as training views (evenly spaced; 300: about 10 min)
     renders: int = 1000  # rendered training views of the fused scan
     calibration_renders: int = 50  # further renders, held out, that calibrate the uncertainty
     near_keyframes: float = 0.7  # share of render positions near a walkthrough camera (the rest: their box)
-    position_sigma: float = 0.25  # m, N(0, σ) around a walkthrough camera
+    position_sigma: float = 0.5  # m, N(0, σ) around a walkthrough camera (0.25: 7-Scenes held out worse, BENCHMARKS.md)
     elevation_deg: float = 45.0
     azimuth_deg: float = 180.0
     roll_deg: float = 30.0
@@ -93,8 +93,9 @@ class LocalizerConfig(StrictModel):
 
     def training_hash(self) -> str:
         """What a trained localizer is cached under: every field but ``use_depth``, which only chooses
-        how a trained localizer solves for poses (both of its calibrations are made in training)."""
-        return config_hash(self.model_copy(update={"use_depth": True}))
+        how a trained localizer solves for poses (both of its calibrations are made in training), and
+        ``torch_threads``, which only sets how fast it trains."""
+        return config_hash(self.model_copy(update={"use_depth": True, "torch_threads": 2}))
 
 
 @dataclass

@@ -10,7 +10,9 @@ retrieval over the training frames would give). Published figures for context (a
 scenes, not this split): PoseNet 0.44 m / 10.4°, MapNet 0.21 m / 7.8° (RedKitchen alone: 0.23 m / 4.9°).
 
     python bench/bench_localizer.py [--models absolute,coordinates] [--set KEY=VALUE ...] [--tag NAME]
-        # -> bench/results/localizer_7scenes[-NAME].json; trained models kept in bench/work
+        [--pnp-px 4,6,8]  # also PnP from the image at these inlier thresholds (px), the same trained model
+        [--split val]     # train on source frames 0-398, test on 400-598: for choosing settings
+        # -> bench/results/localizer_7scenes[-val][-NAME].json; trained models kept in bench/work
 """
 
 from __future__ import annotations
@@ -75,9 +77,10 @@ def baselines(train, test) -> dict:
             "oracle_nearest_training_pose": summary(*errors(nearest, test))}
 
 
-def trained(train, up, config: LocalizerConfig) -> Localizer:
+def trained(train, up, config: LocalizerConfig, split: str) -> Localizer:
     """The localizer for ``config``, trained once and kept in bench/work (its training stats with it)."""
-    path = ROOT / "bench" / "work" / f"localizer-7scenes-{config.model}-{config.training_hash()}.pt"
+    name = f"localizer-7scenes{'-val' if split == 'val' else ''}-{config.model}-{config.training_hash()}.pt"
+    path = ROOT / "bench" / "work" / name
     if path.exists():
         loc = Localizer.from_bytes(path.read_bytes())
         loc.config = config
@@ -93,20 +96,25 @@ def main() -> None:
     p.add_argument("--models", default="absolute,coordinates")
     p.add_argument("--set", action="append", default=[], dest="overrides")
     p.add_argument("--tag", default="")
+    p.add_argument("--split", choices=["test", "val"], default="test",
+                   help="val: train on source frames 0-398, test on 400-598 (to choose settings without the test frames)")
+    p.add_argument("--pnp-px", default="", help="comma-separated PnP inlier thresholds to evaluate as well")
     args = p.parse_args()
     setup_logging()
     source = open_capture(DATA)
     ids = source.ids
-    train = frames(source, [i for i, n in enumerate(ids) if n < 600])
-    test = frames(source, [i for i, n in enumerate(ids) if n >= 600][::2])
+    end, test_range = (600, "600-998, every 4th") if args.split == "test" else (400, "400-598, every 2nd")
+    train = frames(source, [i for i, n in enumerate(ids) if n < end])
+    test = frames(source, [i for i, n in enumerate(ids) if n >= 600][::2] if args.split == "test" else
+                  [i for i, n in enumerate(ids) if 400 <= n < 600])
     up = -np.loadtxt(DATA / "gravity-direction.txt")
-    out = {"split": {"train_frames": len(train), "train_source_frames": "0-598", "test_frames": len(test),
-                     "test_source_frames": "600-998, every 4th"},
+    out = {"split": {"train_frames": len(train), "train_source_frames": f"0-{end - 2}",
+                     "test_frames": len(test), "test_source_frames": test_range},
            "overrides": args.overrides, "machine": {"cpus": os.cpu_count(), "python": platform.python_version()},
            "baselines": baselines(train, test), "models": {}}
     for model in args.models.split(","):
         config = load_config(LocalizerConfig, None, args.overrides + [f"model={model}"])
-        loc = trained(train, up, config)
+        loc = trained(train, up, config, args.split)
         # the coordinates model twice: from the image alone (PnP) and with the frame's depth (rigid fit)
         for name, depth in [(model, False)] + [(model + "+depth", True)] * (model == "coordinates"):
             t0 = time.perf_counter()
@@ -121,8 +129,15 @@ def main() -> None:
                 "fitted_to_depth": float(pred.depth_fit.mean()),
                 "inference_ms_per_frame": ms, "training": loc.stats, "config": config.model_dump()}
             print(name, json.dumps(out["models"][name] | {"training": None, "config": None}))
+        for px in [float(v) for v in args.pnp_px.split(",") if v and model == "coordinates"]:
+            loc.config = config.model_copy(update={"pnp_reprojection_px": px})  # inference only, not retrained
+            out["models"][model]["pnp_px"] = out["models"][model].get("pnp_px", {}) | {
+                str(px): summary(*errors(loc.predict([f[0] for f in test], [f[3] for f in test]).T_world_cam, test))}
+            print(f"{model}, PnP at {px} px", json.dumps(out["models"][model]["pnp_px"][str(px)]))
+        loc.config = config
     print("baselines", json.dumps(out["baselines"]))
-    path = ROOT / "bench" / "results" / f"localizer_7scenes{'-' + args.tag if args.tag else ''}.json"
+    path = ROOT / "bench" / "results" / f"localizer_7scenes{'-val' if args.split == 'val' else ''}" \
+        f"{'-' + args.tag if args.tag else ''}.json"
     path.write_text(json.dumps(out, indent=1))
     print("wrote", path)
 

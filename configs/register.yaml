@@ -76,7 +76,7 @@ localizer:
   renders: 1000
   calibration_renders: 50
   near_keyframes: 0.7
-  position_sigma: 0.25
+  position_sigma: 0.5
   elevation_deg: 45.0
   azimuth_deg: 180.0
   roll_deg: 30.0

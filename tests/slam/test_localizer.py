@@ -125,6 +125,14 @@ def test_a_localizer_round_trips_through_bytes(tiny):
     np.testing.assert_allclose(again.predict(rgbs, Ks).T_world_cam, loc.predict(rgbs, Ks).T_world_cam, atol=1e-9)
 
 
+def test_a_trained_localizer_is_cached_under_what_changes_its_training():
+    base = LocalizerConfig()
+    assert base.model_copy(update={"use_depth": False, "torch_threads": 1}).training_hash() == base.training_hash()
+    for change in ({"position_sigma": base.position_sigma + 0.25}, {"seed": base.seed + 1},
+                   {"pnp_reprojection_px": base.pnp_reprojection_px + 2}, {"epochs": base.epochs - 1}):
+        assert base.model_copy(update=change).training_hash() != base.training_hash(), change
+
+
 def test_scan_renders_see_the_walkthrough_depth(tiny):
     """The fused scan ray cast from a walkthrough camera gives that frame's depth back (to about the
     TSDF's voxel), so the renders' poses are true labels."""
