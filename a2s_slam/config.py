@@ -99,10 +99,10 @@ def load_config(model: type[M], path: str | Path | None = None, overrides: list[
         raise ConfigError(_explain(e, model, origin_of)) from None
 
 
-def dump(config: BaseModel) -> str:
-    """The resolved config as YAML (every key, defaults included)."""
-    return yaml.safe_dump(config.model_dump(mode="json"), sort_keys=False)
+def dump(config: BaseModel, exclude: set[str] | None = None) -> str:
+    """The resolved config as YAML (every key, defaults included; but those in ``exclude``)."""
+    return yaml.safe_dump(config.model_dump(mode="json", exclude=exclude), sort_keys=False)
 
 
-def config_hash(config: BaseModel) -> str:
-    return hashlib.sha256(dump(config).encode()).hexdigest()[:16]
+def config_hash(config: BaseModel, exclude: set[str] | None = None) -> str:
+    return hashlib.sha256(dump(config, exclude).encode()).hexdigest()[:16]

@@ -1,8 +1,9 @@
 """Featuremetric refinement of a relative pose: dense learned features instead of colour.
 
-Frame i's pixels with depth are lifted to points X_i; each one's residual is the 64-d difference
-F_j(π(K T_ij⁻¹ X_i)) − F_i(x_i), where F is XFeat's L2-normalised dense descriptor map (1/8 of the
-image) sampled bilinearly. Levenberg–Marquardt with Cauchy weights on each residual's norm moves
+Frame i's pixels with depth are lifted to points X_i; each one's residual is the difference
+F_j(π(K T_ij⁻¹ X_i)) − F_i(x_i), where F is a dense L2-normalised feature map (1/8 of the image:
+XFeat's 64-d descriptors, or DINOv2's patch tokens from a local checkpoint) sampled bilinearly.
+Levenberg–Marquardt with Cauchy weights on each residual's norm moves
 T_ij = T̂ exp(ξ) (GTSAM's right perturbation, rotation first); the Jacobians come from torch's
 forward-mode autodiff. The Gauss–Newton Hessian at convergence, divided by the residual variance and
 scaled to ``effective_points`` residuals (neighbouring residuals are far from independent, as for
@@ -21,13 +22,16 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from a2s_slam.config import StrictModel
-from a2s_slam.features import dense_descriptors, dense_size
+from a2s_slam.config import StrictModel, config_hash
+from a2s_slam.features import DenseBackend, dense_maps, dense_size
 
 
 class FeaturemetricConfig(StrictModel):
     enabled: bool = False  # a2s-register: a featuremetric edge beside every ICP loop edge
-    width: int = 640  # image width given to XFeat; its dense map has width / 8 columns
+    width: int = 640  # image width given to the backend; its dense map has width / 8 columns
+    # xfeat (64-d), or dinov2 (the ViT's width; at 640 px 4,800 tokens: 7.6 s an image on a CPU thread, 100x XFeat)
+    backend: DenseBackend = "xfeat"
+    dinov2_checkpoint: str | None = None  # None: the torch hub cache's dinov2_vits14_pretrain.pth
     torch_threads: int = 1
     max_points: int = 3000  # frame i's pixels with depth, one per feature cell, subsampled to this many
     min_depth: float = 0.1  # m
@@ -43,10 +47,15 @@ class FeaturemetricConfig(StrictModel):
     # 0.1 brings it to 6 (chi2_6's mean), conservatively, since the reference has its own error.
     effective_points: float = 0.1
 
+    def refinement_hash(self) -> str:
+        """What cached refinements are kept under: every key; XFeat configs without the backend's
+        keys, as before there was a choice (their caches stay valid)."""
+        return config_hash(self, {"backend", "dinov2_checkpoint"} if self.backend == "xfeat" else None)
+
 
 @dataclass
 class DenseFeatures:
-    map: torch.Tensor  # (64, h, w) float32, unit length along the channels
+    map: torch.Tensor  # (C, h, w) float32, unit length along the channels (XFeat: C = 64)
     image_size: tuple[int, int]  # (width, height) of the image the map covers
 
     def stored(self) -> np.ndarray:
@@ -70,14 +79,22 @@ class FeaturemetricResult:
     converged: bool
 
 
+def cache_tag(config: FeaturemetricConfig) -> str:
+    """What a workspace's cached dense maps depend on: the width, and the backend with its weights."""
+    if config.backend == "xfeat":
+        return f"w{config.width}"
+    from a2s_slam.dinov2 import resolve_checkpoint
+    return f"w{config.width}-dinov2-{resolve_checkpoint(config.dinov2_checkpoint).stem}"
+
+
 def dense_features(rgb: np.ndarray, config: FeaturemetricConfig) -> DenseFeatures:
-    """XFeat's dense descriptor map of an (H, W, 3) uint8 image."""
+    """The configured backend's dense feature map of an (H, W, 3) uint8 image."""
     torch.set_num_threads(config.torch_threads)
     height, width = rgb.shape[:2]
     x = torch.from_numpy(np.array(rgb)).permute(2, 0, 1)[None].float() / 255.0
     w, h = dense_size(width, height, config.width)
     x = F.interpolate(x, size=(h, w), mode="bilinear", antialias=True, align_corners=False)
-    return DenseFeatures(dense_descriptors(x)[0], (width, height))
+    return DenseFeatures(dense_maps(x, config.backend, config.dinov2_checkpoint)[0], (width, height))
 
 
 def _hat(w: torch.Tensor) -> torch.Tensor:
@@ -103,7 +120,7 @@ def se3_exp(xi: torch.Tensor) -> torch.Tensor:
 
 
 def _sample(features: DenseFeatures, uv: torch.Tensor) -> torch.Tensor:
-    """(N, 64) features at image pixels uv (N, 2), bilinear (the map spans the image's extent; border
+    """(N, C) features at image pixels uv (N, 2), bilinear (the map spans the image's extent; border
     cells repeat outside). Written with indexing so that forward-mode autodiff goes through it."""
     width, height = features.image_size
     fmap = features.map.to(uv.dtype)

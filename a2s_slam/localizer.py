@@ -1,8 +1,9 @@
 """Neural localizer f_θ: one image -> camera pose in the walkthrough's frame, with an uncertainty.
 
 Trained per scene on the walkthrough (REFERENCE.md "Stage 1"), on the views of localizer_views.py
-(its frames plus renders of its fused scan, augmented), over frozen XFeat dense features (64-d, 1/8
-resolution). Two heads, chosen by ``model``:
+(its frames plus renders of its fused scan, augmented), over frozen dense features at 1/8 resolution
+(``backend``: XFeat's 64-d descriptors, or DINOv2's patch tokens from a local checkpoint). Two heads,
+chosen by ``model``:
 
 - ``coordinates`` (default): a per-cell MLP regresses each feature cell's scene coordinates (the world
   point it sees; trained on the views' depth), and RANSAC PnP (poselib) turns them into the pose, as
@@ -36,7 +37,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from a2s_slam.config import StrictModel, config_hash
-from a2s_slam.features import dense_descriptors
+from a2s_slam.features import DenseBackend, dense_maps
 from a2s_slam.geometry import project_to_so3, rotation_angle
 from a2s_slam.localizer_views import (
     CELL,
@@ -56,6 +57,10 @@ class LocalizerConfig(StrictModel):
     # "coordinates" (scene coordinates + PnP; 7-Scenes held out: 0.21-0.28 m / 5.4-7.5° over 3 seeds) or
     # "absolute" (pose regression, the reference's design: 0.40 m / 13.5°); bench/bench_localizer.py
     model: Literal["absolute", "coordinates"] = "coordinates"
+    # frozen features the heads read: xfeat (64-d) or dinov2 (from dinov2_checkpoint, else the torch hub
+    # cache's dinov2_vits14_pretrain.pth; never downloaded)
+    backend: DenseBackend = "xfeat"
+    dinov2_checkpoint: str | None = None
     width: int = 256  # image width the localizer sees (height keeps the aspect, a multiple of 32)
     max_frames: int = 300  # walkthrough frames used as training views (evenly spaced; 300: about 10 min)
     renders: int = 1000  # rendered training views of the fused scan
@@ -94,8 +99,10 @@ class LocalizerConfig(StrictModel):
     def training_hash(self) -> str:
         """What a trained localizer is cached under: every field but ``use_depth``, which only chooses
         how a trained localizer solves for poses (both of its calibrations are made in training), and
-        ``torch_threads``, which only sets how fast it trains."""
-        return config_hash(self.model_copy(update={"use_depth": True, "torch_threads": 2}))
+        ``torch_threads``, which only sets how fast it trains. XFeat localizers hash without the
+        backend's keys, as they did before there was a choice (their caches stay valid)."""
+        exclude = {"backend", "dinov2_checkpoint"} if self.backend == "xfeat" else None
+        return config_hash(self.model_copy(update={"use_depth": True, "torch_threads": 2}), exclude)
 
 
 @dataclass
@@ -109,11 +116,16 @@ class Prediction:
 
 
 # ---- frozen features and the two heads ------------------------------------------------------------
-def frozen_features(rgbs: np.ndarray, threads: int) -> torch.Tensor:
-    """XFeat's L2-normalised dense descriptors (N, 64, h/8, w/8), float16, of (N, h, w, 3) uint8 images."""
-    torch.set_num_threads(threads)
-    return torch.cat([dense_descriptors(torch.from_numpy(np.ascontiguousarray(rgbs[i:i + 32])).permute(0, 3, 1, 2)
-                                        .float() / 255).half() for i in range(0, len(rgbs), 32)])
+def frozen_features(rgbs: np.ndarray, config: LocalizerConfig) -> torch.Tensor:
+    """The backend's L2-normalised dense features (N, C, h/8, w/8), float16, of (N, h, w, 3) uint8 images."""
+    torch.set_num_threads(config.torch_threads)
+    return torch.cat([dense_maps(torch.from_numpy(np.ascontiguousarray(rgbs[i:i + 32])).permute(0, 3, 1, 2)
+                                 .float() / 255, config.backend, config.dinov2_checkpoint).half()
+                      for i in range(0, len(rgbs), 32)])
+
+
+def make_head(config: LocalizerConfig, channels: int) -> nn.Module:
+    return CoordinateHead(config.head_width, channels) if config.model == "coordinates" else PoseHead(channels)
 
 
 class CoordinateHead(nn.Module):
@@ -121,9 +133,9 @@ class CoordinateHead(nn.Module):
     Three 3x3 convolutions (dilated 1, 2, 4: a receptive field of 15 cells = 120 px) give each cell
     its context; 1x1 layers regress the coordinates."""
 
-    def __init__(self, width: int = 128):
+    def __init__(self, width: int = 128, channels: int = 64):
         super().__init__()
-        layers, c = [], 64
+        layers, c = [], channels
         for d in (1, 2, 4):
             layers += [nn.Conv2d(c, width, 3, 1, d, dilation=d), nn.ReLU(inplace=True)]
             c = width
@@ -142,9 +154,9 @@ def _block(c_in: int, c_out: int, stride: int) -> nn.Module:
 class PoseHead(nn.Module):
     """Dense features -> rotation, translation (normalised), log σ_rot, log σ_trans (normalised)."""
 
-    def __init__(self):
+    def __init__(self, channels: int = 64):
         super().__init__()
-        self.convs = nn.Sequential(_block(64, 96, 2), _block(96, 128, 1), _block(128, 128, 2), _block(128, 128, 1),
+        self.convs = nn.Sequential(_block(channels, 96, 2), _block(96, 128, 1), _block(128, 128, 2), _block(128, 128, 1),
                                    nn.AdaptiveAvgPool2d((3, 4)), nn.Flatten())
         self.fc = nn.Sequential(nn.Linear(128 * 12, 256), nn.ReLU(inplace=True), nn.Dropout(0.2), nn.Linear(256, 11))
 
@@ -259,13 +271,18 @@ class Localizer:
     stats: dict
     inflation_depth: float = 1.0  # the same for poses fitted to depth
 
+    @property
+    def channels(self) -> int:
+        """Channels of the dense features its head reads (XFeat 64, DINOv2 ViT-S/14 384)."""
+        return next(self.head.parameters()).shape[1]
+
     def predict(self, rgbs: list[np.ndarray], Ks: list[np.ndarray], depths: list[np.ndarray] | None = None,
                 K_depths: list[np.ndarray] | None = None) -> Prediction:
         """Poses of images ``rgbs`` (any size) with intrinsics ``Ks`` (3x3 each, at their own size).
         With ``depths`` (metres, 0 = none) and their intrinsics ``K_depths``, the coordinates model
         fits its pose to the depth (``use_depth``; PnP where too few cells have depth, no pose where
         too few agree with it); the absolute model reads images only."""
-        feats = frozen_features(np.stack([resize(im, self.size) for im in rgbs]), self.config.torch_threads)
+        feats = frozen_features(np.stack([resize(im, self.size) for im in rgbs]), self.config)
         Ks = [scale_intrinsics(K, (im.shape[1], im.shape[0]), self.size) for im, K in zip(rgbs, Ks)]
         n = len(rgbs)
         T, info = np.full((n, 4, 4), np.nan), np.zeros((n, 6, 6))
@@ -310,14 +327,14 @@ class Localizer:
         buf = io.BytesIO()
         torch.save({"config": self.config.model_dump(), "head": self.head.state_dict(), "centre": self.centre,
                     "scale": self.scale, "size": self.size, "inflation": self.inflation, "stats": self.stats,
-                    "inflation_depth": self.inflation_depth}, buf)
+                    "inflation_depth": self.inflation_depth, "channels": self.channels}, buf)
         return buf.getvalue()
 
     @classmethod
     def from_bytes(cls, data: bytes) -> "Localizer":
         d = torch.load(io.BytesIO(data), weights_only=False)
         config = LocalizerConfig(**d["config"])
-        head = CoordinateHead(config.head_width) if config.model == "coordinates" else PoseHead()
+        head = make_head(config, d.get("channels", 64))  # localizers saved before DINOv2: XFeat's 64
         head.load_state_dict(d["head"])
         return cls(config, head.eval(), d["centre"], d["scale"], tuple(d["size"]), d["inflation"], d["stats"],
                    d["inflation_depth"])
@@ -336,13 +353,13 @@ def train_localizer(frames: list, up: np.ndarray, config: LocalizerConfig) -> Lo
     n_views = len(images) // config.copies  # views repeat once per augmented copy
     held = np.arange(n_views - min(config.calibration_renders, stats["renders"] // 2), n_views)  # last renders
     train = np.setdiff1d(np.arange(len(images)), (held[None] + n_views * np.arange(config.copies)[:, None]).ravel())
-    feats = frozen_features(images, config.torch_threads)
+    feats = frozen_features(images, config)
     size = (images.shape[2], images.shape[1])
     stats["seconds_features"] = time.perf_counter() - t0 - stats["seconds_views"]
     centres = poses[:, :3, 3]
     centre = centres.mean(0)
     scale = float(np.sqrt(((centres - centre) ** 2).sum(1).mean()) + 1e-6)
-    head = CoordinateHead(config.head_width) if config.model == "coordinates" else PoseHead()
+    head = make_head(config, feats.shape[1])
     step = _coordinate_step(coords, centre, scale) if config.model == "coordinates" else \
         _pose_step(poses, centre, scale, config)
     opt = torch.optim.AdamW(head.parameters(), lr=config.lr, weight_decay=config.weight_decay)

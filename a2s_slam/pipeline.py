@@ -22,13 +22,13 @@ import numpy as np
 from a2s_slam.capture.workspace import StoredVideo, Workspace
 from a2s_slam.config import StrictModel, config_hash, dump
 from a2s_slam.errors import A2SError
-from a2s_slam.featuremetric import DenseFeatures, FeaturemetricConfig, dense_features, refine
+from a2s_slam.featuremetric import DenseFeatures, FeaturemetricConfig, cache_tag, dense_features, refine
 from a2s_slam.features import FeatureConfig, extract, from_npz, to_npz
-from a2s_slam.geometry import rotation_angle
 from a2s_slam.floor import FloorConfig, estimate_floor
+from a2s_slam.geometry import rotation_angle
 from a2s_slam.graph import Edge, GraphConfig, PoseGraph, attach_to_keyframes, follow_keyframes
-from a2s_slam.log import log, progress
 from a2s_slam.localizer import LocalizerConfig
+from a2s_slam.log import log, progress
 from a2s_slam.loops import Keyframe, LoopConfig, Verification, candidates, verify
 from a2s_slam.odometry import Odometry, OdometryConfig, OdometryEdge, frame_points, run_odometry
 from a2s_slam.pointcloud import transform
@@ -71,6 +71,7 @@ def register(ws: Workspace, config: RegisterConfig) -> dict:
     walkthrough = config.walkthrough or names[0]
     if walkthrough not in names:
         raise A2SError(f"walkthrough '{walkthrough}' is not an ingested video (videos: {', '.join(names)})")
+    check_dense_backends(config)
     timings: dict[str, float] = {}
     with ws.writing():
         ws.mark_dead_runs()
@@ -83,6 +84,14 @@ def register(ws: Workspace, config: RegisterConfig) -> dict:
             raise
         ws.finish_run(run_id, "done", summary={v: s["state"] for v, s in report["videos"].items()})
     return report
+
+
+def check_dense_backends(config: RegisterConfig) -> None:
+    """A DINOv2 backend's checkpoint must exist before any step runs (it raises ConfigError, saying where)."""
+    from a2s_slam.dinov2 import resolve_checkpoint
+    for part in (config.featuremetric, config.localizer):
+        if part.enabled and part.backend == "dinov2":
+            resolve_checkpoint(part.dinov2_checkpoint)
 
 
 @contextmanager
@@ -173,8 +182,9 @@ def cached_odometry(ws: Workspace, video: StoredVideo, checksum: str, config: Od
 def cached_keyframes(ws, video, checksum, odometry: Odometry, number: int, config: RegisterConfig) -> list[Keyframe]:
     rel = _cache_name("features", video.name, checksum, config.features)
     cached = dict(np.load(ws.path / rel)) if (ws.path / rel).is_file() else {}
-    dense_rel = f"registration/cache/dense-{video.name}-{checksum[:12]}-w{config.featuremetric.width}.npz"
     with_dense = config.featuremetric.enabled
+    dense_rel = f"registration/cache/dense-{video.name}-{checksum[:12]}-{cache_tag(config.featuremetric)}.npz" \
+        if with_dense else None
     maps = dict(np.load(ws.path / dense_rel)) if with_dense and (ws.path / dense_rel).is_file() else {}
     out, new, maps_added = [], {}, False
     with progress() as bar:
@@ -266,7 +276,7 @@ def featuremetric_edges(ws: Workspace, checks: list[Verification], by_key,
     fm = config.featuremetric
     if not fm.enabled:
         return {}
-    rel = (f"registration/cache/featuremetric-{config_hash(fm)}-{verification_hash(config.loops)}-"
+    rel = (f"registration/cache/featuremetric-{fm.refinement_hash()}-{verification_hash(config.loops)}-"
            f"{config_hash(config.features)}.json")
     cache = json.loads((ws.path / rel).read_text()) if (ws.path / rel).is_file() else {}
     out = {}

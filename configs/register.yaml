@@ -58,6 +58,8 @@ loops:
 featuremetric:
   enabled: false
   width: 640
+  backend: xfeat  # or dinov2, from dinov2_checkpoint (null: the torch hub cache's dinov2_vits14_pretrain.pth)
+  dinov2_checkpoint: null
   torch_threads: 1
   max_points: 3000
   min_depth: 0.1
@@ -71,6 +73,8 @@ featuremetric:
 localizer:
   enabled: false
   model: coordinates
+  backend: xfeat  # or dinov2, as for featuremetric
+  dinov2_checkpoint: null
   width: 256
   max_frames: 300
   renders: 1000
