@@ -26,6 +26,7 @@ from __future__ import annotations
 import io
 import time
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Literal
 
 import gtsam
@@ -54,7 +55,7 @@ from a2s_slam.pointcloud import o3d_cloud, transform
 
 class LocalizerConfig(StrictModel):
     enabled: bool = False  # a2s-register: train on the walkthrough, seed every other video with it
-    # "coordinates" (scene coordinates + PnP; 7-Scenes held out: 0.21-0.28 m / 5.4-7.5° over 3 seeds) or
+    # "coordinates" (scene coordinates + PnP; 7-Scenes held out: 0.21-0.24 m / 5.3-7.2° over 3 seeds) or
     # "absolute" (pose regression, the reference's design: 0.40 m / 13.5°); bench/bench_localizer.py
     model: Literal["absolute", "coordinates"] = "coordinates"
     # frozen features the heads read: xfeat (64-d) or dinov2 (from dinov2_checkpoint, else the torch hub
@@ -83,7 +84,8 @@ class LocalizerConfig(StrictModel):
     batch_size: int = 32
     lr: float = 1e-3  # AdamW, one-cycle
     weight_decay: float = 1e-4
-    pnp_reprojection_px: float = 6.0  # at the localizer's size (a feature cell is 8 px)
+    # at the localizer's size (a feature cell is 8 px); 10 chosen on a validation split (BENCHMARKS.md)
+    pnp_reprojection_px: float = 10.0
     min_pnp_inliers: int = 30  # fewer: no pose (the frame gets no prior); PnP and rigid alike
     # coordinates model, where the frame's depth is given: the pose is the rigid motion that takes the
     # cells' depth points onto their predicted coordinates (RANSAC, 3 points); no pose where too few
@@ -92,6 +94,10 @@ class LocalizerConfig(StrictModel):
     use_depth: bool = True
     rigid_inlier_m: float = 0.1
     seed: int = 0
+    # training arithmetic of the heads' convolutions (channels-last either way): bfloat16 (7-Scenes, AMX:
+    # epochs 2.9x faster than float32, about 2 cm worse from the image, level with depth) or float32;
+    # auto = bfloat16 where the CPU has bf16 instructions (/proc/cpuinfo). Predictions are float32.
+    precision: Literal["auto", "float32", "bfloat16"] = "auto"
     torch_threads: int = 2
     prior_sigma_floor_m: float = 0.05  # a prior's std dev is at least this ...
     prior_sigma_floor_deg: float = 2.0  # ... and this, however certain the localizer is
@@ -102,7 +108,8 @@ class LocalizerConfig(StrictModel):
         ``torch_threads``, which only sets how fast it trains. XFeat localizers hash without the
         backend's keys, as they did before there was a choice (their caches stay valid)."""
         exclude = {"backend", "dinov2_checkpoint"} if self.backend == "xfeat" else None
-        return config_hash(self.model_copy(update={"use_depth": True, "torch_threads": 2}), exclude)
+        return config_hash(self.model_copy(update={"use_depth": True, "torch_threads": 2,
+                                                   "precision": training_precision(self)}), exclude)
 
 
 @dataclass
@@ -113,6 +120,18 @@ class Prediction:
     information: np.ndarray  # (N, 6, 6) GTSAM order (rotation, translation), right perturbation; 0 if none
     inliers: np.ndarray  # (N,) PnP or rigid-fit inliers (-1 for the absolute model)
     depth_fit: np.ndarray  # (N,) bool: the pose was fitted to the frame's depth (else PnP or regression)
+
+
+def training_precision(config: LocalizerConfig) -> str:
+    """``precision`` resolved: auto is bfloat16 where the CPU has bf16 instructions, else float32
+    (emulated bf16 would be slower than float32)."""
+    if config.precision != "auto":
+        return config.precision
+    try:
+        flags = Path("/proc/cpuinfo").read_text().split()
+    except OSError:
+        return "float32"
+    return "bfloat16" if {"amx_bf16", "avx512_bf16"} & set(flags) else "float32"
 
 
 # ---- frozen features and the two heads ------------------------------------------------------------
@@ -142,9 +161,12 @@ class CoordinateHead(nn.Module):
         layers += [nn.Conv2d(width, 2 * width, 1), nn.ReLU(inplace=True), nn.Conv2d(2 * width, 2 * width, 1),
                    nn.ReLU(inplace=True), nn.Conv2d(2 * width, 3, 1)]
         self.net = nn.Sequential(*layers)
+        self.bf16 = False  # training sets it: the 3x3 convolutions (most of the arithmetic) in bfloat16
 
     def forward(self, f: torch.Tensor) -> torch.Tensor:
-        return self.net(f).permute(0, 2, 3, 1)  # (N, h, w, 3)
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16):
+            context = self.net[:6](f)
+        return self.net[6:](context.float()).permute(0, 2, 3, 1)  # (N, h, w, 3); the 1x1 regression in float32
 
 
 def _block(c_in: int, c_out: int, stride: int) -> nn.Module:
@@ -159,9 +181,12 @@ class PoseHead(nn.Module):
         self.convs = nn.Sequential(_block(channels, 96, 2), _block(96, 128, 1), _block(128, 128, 2), _block(128, 128, 1),
                                    nn.AdaptiveAvgPool2d((3, 4)), nn.Flatten())
         self.fc = nn.Sequential(nn.Linear(128 * 12, 256), nn.ReLU(inplace=True), nn.Dropout(0.2), nn.Linear(256, 11))
+        self.bf16 = False  # training sets it: the convolutions in bfloat16
 
     def forward(self, f: torch.Tensor):
-        y = self.fc(self.convs(f))
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16):
+            x = self.convs(f)
+        y = self.fc(x.float())
         return rotation_from_6d(y[:, :6]), y[:, 6:9], y[:, 9], y[:, 10]
 
 
@@ -359,7 +384,8 @@ def train_localizer(frames: list, up: np.ndarray, config: LocalizerConfig) -> Lo
     centres = poses[:, :3, 3]
     centre = centres.mean(0)
     scale = float(np.sqrt(((centres - centre) ** 2).sum(1).mean()) + 1e-6)
-    head = make_head(config, feats.shape[1])
+    head = make_head(config, feats.shape[1]).to(memory_format=torch.channels_last)
+    head.bf16 = training_precision(config) == "bfloat16"
     step = _coordinate_step(coords, centre, scale) if config.model == "coordinates" else \
         _pose_step(poses, centre, scale, config)
     opt = torch.optim.AdamW(head.parameters(), lr=config.lr, weight_decay=config.weight_decay)
@@ -372,13 +398,16 @@ def train_localizer(frames: list, up: np.ndarray, config: LocalizerConfig) -> Lo
         for _ in range(config.epochs):
             head.train()
             for idx in torch.from_numpy(train)[torch.randperm(len(train), generator=gen)].split(config.batch_size):
-                loss = step(head, feats[idx].float(), idx, gen)
+                loss = step(head, feats[idx].float().contiguous(memory_format=torch.channels_last), idx, gen)
                 opt.zero_grad()
                 loss.backward()
                 opt.step()
                 sched.step()
             bar.advance(task)
-    stats |= {"seconds_training": time.perf_counter() - t1, "final_loss": float(loss.detach())}
+    stats |= {"seconds_training": time.perf_counter() - t1, "final_loss": float(loss.detach()),
+              "precision": training_precision(config)}
+    head.bf16 = False  # predicts in float32
+    head = head.to(memory_format=torch.contiguous_format)
     loc = Localizer(config, head.eval(), centre, scale, size, 1.0, stats)
     if len(held):
         K = scale_intrinsics(frames[0][3], (frames[0][0].shape[1], frames[0][0].shape[0]), size)

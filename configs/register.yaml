@@ -97,11 +97,12 @@ localizer:
   batch_size: 32
   lr: 0.001
   weight_decay: 0.0001
-  pnp_reprojection_px: 6.0
+  pnp_reprojection_px: 10.0
   min_pnp_inliers: 30
   use_depth: true
   rigid_inlier_m: 0.1
   seed: 0
+  precision: auto  # bfloat16 training where the CPU has bf16 instructions, else float32
   torch_threads: 2
   prior_sigma_floor_m: 0.05
   prior_sigma_floor_deg: 2.0

@@ -18,6 +18,7 @@ from a2s_slam.localizer import (
     pose_from_depth_coordinates,
     rigid_covariance,
     train_localizer,
+    training_precision,
 )
 from a2s_slam.localizer_views import (
     ScanRenderer,
@@ -89,9 +90,11 @@ def placed(loc, frames):
     return np.median(np.where(found, t, np.inf)), np.median(np.where(found, r, np.inf))
 
 
-# Measured on this world (seeds 0-3 of each head, 1 and 2 torch threads, this CPU), as fractions
-# of the constant prediction's median error: held-out walkthrough frames 0.20-0.40 in translation and
-# 0.06-0.30 in rotation; the other days' frames 0.36-0.54 in rotation but 0.62-1.03 in translation. On
+# Measured on this world (2026-12-18, renders at σ 0.5 m, 1 torch thread, this CPU: seeds 0-3 of each
+# head trained in bfloat16, which precision auto picks here, and in float32), as fractions of the
+# constant prediction's median error: held-out walkthrough frames 0.23-0.59 in translation (the
+# absolute head's seed 2 at 0.59) and 0.07-0.36 in rotation; the other days' frames 0.31-0.63 in
+# rotation but 0.73-0.98 in translation. On
 # this world (96 x 72 images, repeating wallpaper, other days' views mostly of wall and floor) neither
 # head places other days' frames reliably closer than the constant guess, so the test does not claim it
 # (an earlier version did, at 0.8, and passed or failed by the CPU's floating-point rounding).
@@ -103,9 +106,9 @@ def test_tiny_localizer_beats_a_constant_prediction(tiny, model):
     t0, r0 = constant_prediction(walk, held)
     assert t < 0.6 * t0 and r < 0.5 * r0, (t, r, t0, r0)
     if model == "coordinates":  # with depth: a pose only where 30 cells agree with it within 10 cm,
-        # and those poses far better than PnP's. Seeds 0 and 1 on this world: 3-4 of the 20 held-out
-        # frames placed, at 0.07-0.14 of the constant's translation error and 0.05-0.08 of its
-        # rotation error (PnP: 0.29-0.35 and 0.13-0.15 on all of them)
+        # and those poses far better than PnP's. Seeds 0-3 on this world, both precisions: 2-8 of the 20
+        # held-out frames placed, at 0.10-0.22 of the constant's translation error and 0.04-0.09 of its
+        # rotation error (PnP: 0.23-0.51 and 0.07-0.22 on all of them)
         pred = loc.predict([f[0] for f in held], [f[3] for f in held], [f[2] for f in held], [f[4] for f in held])
         found = np.isfinite(pred.T_world_cam).all(axis=(1, 2))
         assert found.sum() >= 2 and (pred.depth_fit == found).all()
@@ -131,6 +134,11 @@ def test_a_trained_localizer_is_cached_under_what_changes_its_training():
     for change in ({"position_sigma": base.position_sigma + 0.25}, {"seed": base.seed + 1},
                    {"pnp_reprojection_px": base.pnp_reprojection_px + 2}, {"epochs": base.epochs - 1}):
         assert base.model_copy(update=change).training_hash() != base.training_hash(), change
+    # the precision counts as what it resolves to on this CPU: auto and its resolution share a cache
+    resolved = training_precision(base)
+    assert resolved in ("float32", "bfloat16")
+    assert base.model_copy(update={"precision": resolved}).training_hash() == base.training_hash()
+    assert LocalizerConfig(precision="float32").training_hash() != LocalizerConfig(precision="bfloat16").training_hash()
 
 
 def test_scan_renders_see_the_walkthrough_depth(tiny):
