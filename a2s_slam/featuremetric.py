@@ -23,7 +23,7 @@ import torch
 import torch.nn.functional as F
 
 from a2s_slam.config import StrictModel, config_hash
-from a2s_slam.features import DenseBackend, dense_maps, dense_size
+from a2s_slam.features import DenseBackend, backend_hash_exclude, dense_maps, dense_size
 
 
 class FeaturemetricConfig(StrictModel):
@@ -48,9 +48,8 @@ class FeaturemetricConfig(StrictModel):
     effective_points: float = 0.1
 
     def refinement_hash(self) -> str:
-        """What cached refinements are kept under: every key; XFeat configs without the backend's
-        keys, as before there was a choice (their caches stay valid)."""
-        return config_hash(self, {"backend", "dinov2_checkpoint"} if self.backend == "xfeat" else None)
+        """What cached refinements are kept under: every key (features.backend_hash_exclude)."""
+        return config_hash(self, backend_hash_exclude(self.backend))
 
 
 @dataclass

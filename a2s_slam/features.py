@@ -51,6 +51,12 @@ DenseBackend = Literal["xfeat", "dinov2"]
 CELL = 8  # px of the image per cell of a dense map, whatever the backend
 
 
+def backend_hash_exclude(backend: DenseBackend) -> set[str] | None:
+    """Config keys left out of cache hashes: the backend's own, for XFeat, so that configs from before
+    there was a choice of backend keep their caches."""
+    return {"backend", "dinov2_checkpoint"} if backend == "xfeat" else None
+
+
 def dense_descriptors(images: torch.Tensor) -> torch.Tensor:
     """XFeat's L2-normalised dense descriptors (N, 64, H/8, W/8) of (N, 3, H, W) images in [0, 1]."""
     with torch.no_grad():
@@ -71,14 +77,6 @@ def dense_maps(images: torch.Tensor, backend: DenseBackend = "xfeat", checkpoint
                                         antialias=True, align_corners=False)
     with torch.no_grad():
         return torch.nn.functional.normalize(net(x), dim=1)
-
-
-def dense_channels(backend: DenseBackend = "xfeat", checkpoint: str | None = None) -> int:
-    """C of ``dense_maps``: 64 for XFeat, the ViT's width for DINOv2 (read from its checkpoint)."""
-    if backend == "xfeat":
-        return 64
-    from a2s_slam.dinov2 import load_dinov2, resolve_checkpoint
-    return load_dinov2(resolve_checkpoint(checkpoint)).channels
 
 
 def global_descriptor(keypoints: np.ndarray, descriptors: np.ndarray, scores: np.ndarray, size) -> np.ndarray:

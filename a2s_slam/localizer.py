@@ -26,6 +26,7 @@ from __future__ import annotations
 import io
 import time
 from dataclasses import dataclass, replace
+from functools import lru_cache
 from pathlib import Path
 from typing import Literal
 
@@ -38,10 +39,9 @@ import torch.nn.functional as F
 from torch import nn
 
 from a2s_slam.config import StrictModel, config_hash
-from a2s_slam.features import DenseBackend, dense_maps
+from a2s_slam.features import CELL, DenseBackend, backend_hash_exclude, dense_maps
 from a2s_slam.geometry import project_to_so3, rotation_angle
 from a2s_slam.localizer_views import (
-    CELL,
     camera_rays,
     cell_centres,
     depth_along_rays,
@@ -105,11 +105,10 @@ class LocalizerConfig(StrictModel):
     def training_hash(self) -> str:
         """What a trained localizer is cached under: every field but ``use_depth``, which only chooses
         how a trained localizer solves for poses (both of its calibrations are made in training), and
-        ``torch_threads``, which only sets how fast it trains. XFeat localizers hash without the
-        backend's keys, as they did before there was a choice (their caches stay valid)."""
-        exclude = {"backend", "dinov2_checkpoint"} if self.backend == "xfeat" else None
+        ``torch_threads``, which only sets how fast it trains (and see features.backend_hash_exclude)."""
         return config_hash(self.model_copy(update={"use_depth": True, "torch_threads": 2,
-                                                   "precision": training_precision(self)}), exclude)
+                                                   "precision": training_precision(self)}),
+                           backend_hash_exclude(self.backend))
 
 
 @dataclass
@@ -127,11 +126,16 @@ def training_precision(config: LocalizerConfig) -> str:
     (emulated bf16 would be slower than float32)."""
     if config.precision != "auto":
         return config.precision
+    return "bfloat16" if _cpu_has_bf16() else "float32"
+
+
+@lru_cache(maxsize=1)
+def _cpu_has_bf16() -> bool:
     try:
-        flags = Path("/proc/cpuinfo").read_text().split()
+        flags = set(Path("/proc/cpuinfo").read_text().split())
     except OSError:
-        return "float32"
-    return "bfloat16" if {"amx_bf16", "avx512_bf16"} & set(flags) else "float32"
+        return False
+    return bool({"amx_bf16", "avx512_bf16"} & flags)
 
 
 # ---- frozen features and the two heads ------------------------------------------------------------
@@ -384,8 +388,9 @@ def train_localizer(frames: list, up: np.ndarray, config: LocalizerConfig) -> Lo
     centres = poses[:, :3, 3]
     centre = centres.mean(0)
     scale = float(np.sqrt(((centres - centre) ** 2).sum(1).mean()) + 1e-6)
+    precision = training_precision(config)
     head = make_head(config, feats.shape[1]).to(memory_format=torch.channels_last)
-    head.bf16 = training_precision(config) == "bfloat16"
+    head.bf16 = precision == "bfloat16"
     step = _coordinate_step(coords, centre, scale) if config.model == "coordinates" else \
         _pose_step(poses, centre, scale, config)
     opt = torch.optim.AdamW(head.parameters(), lr=config.lr, weight_decay=config.weight_decay)
@@ -405,7 +410,7 @@ def train_localizer(frames: list, up: np.ndarray, config: LocalizerConfig) -> Lo
                 sched.step()
             bar.advance(task)
     stats |= {"seconds_training": time.perf_counter() - t1, "final_loss": float(loss.detach()),
-              "precision": training_precision(config)}
+              "precision": precision}
     head.bf16 = False  # predicts in float32
     head = head.to(memory_format=torch.contiguous_format)
     loc = Localizer(config, head.eval(), centre, scale, size, 1.0, stats)

@@ -16,7 +16,7 @@ import torch
 import torch.nn.functional as F
 
 from a2s_slam.errors import A2SError
-from a2s_slam.features import dense_size
+from a2s_slam.features import CELL, dense_size
 from a2s_slam.log import progress
 from a2s_slam.pointcloud import points_from_depth, transform
 
@@ -177,9 +177,6 @@ def augment(rgb: np.ndarray, coords: np.ndarray, rng: np.random.Generator) -> tu
         out[r:r + bh, c:c + bw] = rng.integers(0, 256, 3)
         coords[r:r + bh, c:c + bw] = np.nan
     return out, coords
-
-
-CELL = 8  # the dense feature map has one cell per 8 x 8 pixels
 
 
 def cell_centres(size: tuple[int, int]) -> np.ndarray:

@@ -12,7 +12,7 @@ import torch
 from a2s_slam.dinov2 import Block, DinoV2, default_checkpoint, load_dinov2, resolve_checkpoint
 from a2s_slam.errors import ConfigError
 from a2s_slam.featuremetric import FeaturemetricConfig, cache_tag, dense_features, refine
-from a2s_slam.features import dense_channels, dense_maps
+from a2s_slam.features import dense_maps
 from a2s_slam.localizer import Localizer, LocalizerConfig, train_localizer
 from a2s_slam.pipeline import RegisterConfig, check_dense_backends
 
@@ -84,7 +84,6 @@ def test_a_checkpoint_in_the_released_layout_loads_strictly(tmp_path, registers)
     torch.save(random_weights(released_vits14_layout(registers)), f)
     net = load_dinov2(f)
     assert net.channels == 384 and len(net.blocks) == 12 and net.registers == registers
-    assert dense_channels("dinov2", str(f)) == 384
     maps = dense_maps(torch.rand(2, 3, 48, 64), "dinov2", str(f))
     assert maps.shape == (2, 384, 6, 8)  # one 14-px patch per 8-px cell of the image
     np.testing.assert_allclose(maps.norm(dim=1).numpy(), 1.0, atol=1e-5)
