@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 DEMO   ?= demo-output
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test bench clean-demo system-deps
+.PHONY: demo test lint bench clean-demo system-deps
 
 # Open3D needs the system library libusb-1.0: install it when we can (root + apt), else say what to do.
 system-deps:
@@ -29,6 +29,10 @@ $(STAMP): pyproject.toml
 
 test: system-deps $(STAMP)
 	$(BIN)/python -m pytest -q
+
+# The lint rules are pyproject.toml's [tool.ruff] (120 columns; pycodestyle, pyflakes, import order).
+lint: $(STAMP)
+	$(BIN)/ruff check .
 
 # Every stage built so far, on the synthetic home (no download, no GPU). Each step skips what is done.
 demo: system-deps $(STAMP)

@@ -176,7 +176,8 @@ def sample_cmd(args):
     opts = {"sampler": args.sampler} if args.sampler else {}
     s = {k: v[0].numpy().astype(np.float64) for k, v in
          model.sample(batch, args.k, torch.Generator().manual_seed(0), goal=goal, **opts).items()}
-    np.savez(args.out, goal=from_frame(T, s["goal"][None])[0], path=from_frame(np.repeat(T, args.k, 0), s["path"][..., :3]),
+    np.savez(args.out, goal=from_frame(T, s["goal"][None])[0],
+             path=from_frame(np.repeat(T, args.k, 0), s["path"][..., :3]),
              heading=np.arctan2(s["path"][..., 4], s["path"][..., 3]) + heading_of(T)[0], body=s["body"],
              frame=args.frame, T_world_ego=T[0], timestamps=(np.arange(1, spec.future + 1)) / spec.fps)
     out.print(f"{args.k} behaviours from frame {args.frame} of {args.motion}: {args.out}")
@@ -208,7 +209,8 @@ def predict_cmd(args):
     cfg.data.scene = args.scene
     train_motions, test_motions = datasets.load_split(cfg.data)
     # a given checkpoint samples as the config says (--set diffusion.goal_pool=..., ...)
-    model = sampled_as(load(args.checkpoint), cfg) if args.checkpoint else fit(cfg, args.cache / args.scene, train_motions)
+    model = (sampled_as(load(args.checkpoint), cfg) if args.checkpoint
+             else fit(cfg, args.cache / args.scene, train_motions))
     w, keys = keyed_test_windows(cfg, test_motions)
     b = Batches(w, cfg.data.spec(), cfg.model.use_scene)
     s = sample_method(model, w, np.arange(len(w)), b, args.k, torch.Generator().manual_seed(0))

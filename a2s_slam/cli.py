@@ -50,7 +50,8 @@ def ingest_main(argv=None):
                "  a2s-ingest rgbd_dataset_freiburg1_xyz --workspace ws --format tum --name fr1-xyz",
         formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("sources", nargs="+", type=Path, metavar="SRC", help="capture folder or .r3d file (one or more)")
-    p.add_argument("--workspace", "-w", type=Path, required=True, metavar="WS", help="workspace folder (created if new)")
+    p.add_argument("--workspace", "-w", type=Path, required=True, metavar="WS",
+                   help="workspace folder (created if new)")
     p.add_argument("--name", help="video name in the workspace (default: the capture's folder name; one SRC only)")
     p.add_argument("--format", choices=list(FORMATS), help="capture format (default: detected)")
     p.add_argument("--fps", type=float, help="working rate in frames/s (default 10; 0 keeps every frame)")
@@ -59,7 +60,8 @@ def ingest_main(argv=None):
     setup_logging(args.verbose)
     if args.name and len(args.sources) > 1:
         raise A2SError("--name names one video; give a single SRC with it")
-    config = load_config(IngestConfig, args.config, args.overrides + ([f"fps={args.fps}"] if args.fps is not None else []))
+    config = load_config(IngestConfig, args.config,
+                         args.overrides + ([f"fps={args.fps}"] if args.fps is not None else []))
     ws = Workspace(args.workspace, create=True)
     log_to_file(ws.path / "logs" / "a2s.log")
     for src_path in args.sources:
@@ -121,7 +123,8 @@ def status_main(argv=None):
         if ":" in v["registration"]:
             out.print(f"  {v['name']} {v['registration']}", highlight=False, soft_wrap=True)
         for b in v["bad_frames"][:10]:
-            out.print(f"  {v['name']} frame {b['idx']} skipped: {b['file']}: {b['reason']}", highlight=False, soft_wrap=True)
+            out.print(f"  {v['name']} frame {b['idx']} skipped: {b['file']}: {b['reason']}",
+                      highlight=False, soft_wrap=True)
         if len(v["bad_frames"]) > 10:
             out.print(f"  ... and {len(v['bad_frames']) - 10} more (a2s-status --json lists all)")
     s = Table(title="stages (last run of each)")
@@ -181,7 +184,8 @@ def evaluate_main(argv=None):
                     "one rigid alignment of all videos together) and each video's mean translation and rotation "
                     "error. References: the captures' own (e.g. 7-Scenes pose files), or --reference DIR holding "
                     "<video>.txt (TUM) or the synthetic world's <video>/ground_truth.npz.",
-        epilog="examples:\n  a2s-evaluate --workspace ws\n  a2s-evaluate --workspace ws --reference demo-output/captures",
+        epilog="examples:\n  a2s-evaluate --workspace ws\n"
+               "  a2s-evaluate --workspace ws --reference demo-output/captures",
         formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--workspace", "-w", type=Path, required=True, metavar="WS")
     p.add_argument("--reference", type=Path, metavar="DIR", help="folder of reference trajectories")

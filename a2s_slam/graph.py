@@ -450,7 +450,8 @@ class PoseGraph:
             return 1.0
         used = set(fitted) if fitted is not None else None
         edges = [e for i, e in self.edges.items() if used is None or not e.robust or i in used]
-        priors = [p for i, p in self.priors.items() if p.kind != "anchor" and (used is None or not p.robust or i in used)]
+        priors = [p for i, p in self.priors.items()
+                  if p.kind != "anchor" and (used is None or not p.robust or i in used)]
         m = len(edges) + len(priors)
         redundancy = (m - len(self.initial) + len(_components(self.initial, edges))) / m
         return float(max(np.median(d2) / (chi2_quantile(0.5) * max(redundancy, 1e-3)), self.config.min_scale, 1e-12))

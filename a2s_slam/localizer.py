@@ -182,7 +182,8 @@ class PoseHead(nn.Module):
 
     def __init__(self, channels: int = 64):
         super().__init__()
-        self.convs = nn.Sequential(_block(channels, 96, 2), _block(96, 128, 1), _block(128, 128, 2), _block(128, 128, 1),
+        self.convs = nn.Sequential(_block(channels, 96, 2), _block(96, 128, 1),
+                                   _block(128, 128, 2), _block(128, 128, 1),
                                    nn.AdaptiveAvgPool2d((3, 4)), nn.Flatten())
         self.fc = nn.Sequential(nn.Linear(128 * 12, 256), nn.ReLU(inplace=True), nn.Dropout(0.2), nn.Linear(256, 11))
         self.bf16 = False  # training sets it: the convolutions in bfloat16

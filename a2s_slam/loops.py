@@ -179,7 +179,8 @@ def _refine_icp(a: Keyframe, b: Keyframe, T_init: np.ndarray, stats: dict, confi
                          f"{config.min_icp_fitness})"),
                         (result.inlier_rmse > config.max_icp_rmse, f"ICP rmse too high ({result.inlier_rmse:.3f} m > "
                          f"{config.max_icp_rmse})"),
-                        (correction > config.max_icp_correction, f"ICP moved far from {stats.get('start', 'PnP')} ({correction:.2f} m > "
+                        (correction > config.max_icp_correction, f"ICP moved far from {stats.get('start', 'PnP')} "
+                         f"({correction:.2f} m > "
                          f"{config.max_icp_correction})")):
         if bad:
             return Verification(a.key, b.key, False, reason, stats=stats)

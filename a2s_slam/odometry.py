@@ -20,8 +20,14 @@ from a2s_slam.capture.workspace import StoredVideo
 from a2s_slam.config import StrictModel
 from a2s_slam.geometry import rotation_angle
 from a2s_slam.log import progress
-from a2s_slam.pointcloud import (icp_information, icp_pyramid, overlap, points_from_depth, refine_point_to_plane,
-                                 transform)
+from a2s_slam.pointcloud import (
+    icp_information,
+    icp_pyramid,
+    overlap,
+    points_from_depth,
+    refine_point_to_plane,
+    transform,
+)
 
 
 class OdometryConfig(StrictModel):

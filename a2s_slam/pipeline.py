@@ -326,7 +326,8 @@ def initial_placement(tracks: list[Track], checks: list[Verification], config: L
                 c = checks[i]
                 for src, dst, T_src_dst in ((c.a, c.b, c.T_ab), (c.b, c.a, np.linalg.inv(c.T_ab))):
                     if track_of[dst] is t and track_of[src].name in placed:
-                        hyps.append((i, T_world[src] @ T_src_dst @ np.linalg.inv(t.odometry.T_odom_cam[dst % KEY_STRIDE])))
+                        hyps.append((i, T_world[src] @ T_src_dst
+                                     @ np.linalg.inv(t.odometry.T_odom_cam[dst % KEY_STRIDE])))
             if not hyps:
                 continue
             agree = _agreeing(t, [H for _, H in hyps], config)
@@ -404,7 +405,8 @@ def localizer_report(tracks, seeds: Seeds, result, prior_ids: dict[int, int], co
                "placed": t.name in seeds.placement,
                "support": seeds.support.get(t.name, (0, 0))[0], "priors_accepted": sum(k in accepted for k in keys),
                "median_sigma_m": float(np.median([seeds.prediction[k][3] for k in keys])) if keys else None,
-               "median_sigma_deg": float(np.degrees(np.median([seeds.prediction[k][2] for k in keys]))) if keys else None}
+               "median_sigma_deg": float(np.degrees(np.median([seeds.prediction[k][2] for k in keys])))
+                                   if keys else None}
         solved = [k for k in keys if k in result.poses]
         if solved:  # the localizer against the solution it seeded
             E = [np.linalg.inv(result.poses[k]) @ seeds.prediction[k][0] for k in solved]

@@ -91,7 +91,8 @@ def main() -> None:
                "edges": report["edges"] | {"verification_failures": None}, "localizer": report.get("localizer"),
                "seconds": seconds, "timings_s": report["timings_s"]}
         out["variants"][name] = row
-        print(f"{name}: rotation {row['mean_rotation_deg']:.2f} deg, translation {100 * row['mean_translation_m']:.1f} cm, "
+        print(f"{name}: rotation {row['mean_rotation_deg']:.2f} deg, "
+              f"translation {100 * row['mean_translation_m']:.1f} cm, "
               f"ATE {100 * row['ate_rmse_m']:.1f} cm, {row['registered']}/{row['videos']} registered, {seconds:.0f} s",
               flush=True)
         path = ROOT / "bench" / "results" / f"ablation_{args.dataset}{'-' + args.tag if args.tag else ''}.json"

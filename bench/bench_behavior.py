@@ -85,7 +85,8 @@ def run_table(cfg: BehaviorConfig, methods: list[str], work: Path, control: bool
                                        for m in train if len(m) >= c.data.past + c.data.future))
         rows[name] = row
         print(f"{name}: train {t_train:.0f} s, " + ", ".join(f"{k} {row['free'][k]['mean']:.3f}"
-                                                            for k in ("goal", "path", "orientation", "body")), flush=True)
+                                                            for k in ("goal", "path", "orientation", "body")),
+              flush=True)
     return rows
 
 
@@ -130,7 +131,8 @@ def eth_ucy_val(args, cfg):
     train, val = [], []
     if args.holdout:  # across scenes, as the protocol tests: another scene's files held out whole
         if args.holdout == scene or args.holdout not in SCENES:
-            raise SystemExit(f"--holdout: one of the fold's training scenes ({', '.join(sorted(set(SCENES) - {scene}))})")
+            raise SystemExit(f"--holdout: one of the fold's training scenes "
+                             f"({', '.join(sorted(set(SCENES) - {scene}))})")
         for m in motions:
             (val if Path(m.source).stem in SCENES[args.holdout] else train).append(m)
     else:  # within each file: its last 20 % of pedestrians
@@ -223,9 +225,10 @@ def goal_only(args, cfg):
     """The hierarchical model's goal stage (the codes and the goal denoiser) trained alone with
     ``cfg.train``'s steps, batch and learning rate, on the synthetic table's training videos plus
     ``--extra-worlds`` x 32 videos of other world seeds (2, 3, ...: other furniture moves, other
-    randomness); goal minADE (the model's goal sampler, DDPM by default; K samples) on the table's test windows, ``--trials`` trials, and
-    on 200 random training windows (under-fitting vs not generalising). With ``--places`` the denoiser also
-    reads where the day's four places are, in the ego frame (an oracle input: the motion does not say)."""
+    randomness); goal minADE (the model's goal sampler, DDPM by default; K samples) on the table's test
+    windows, ``--trials`` trials, and on 200 random training windows (under-fitting vs not generalising).
+    With ``--places`` the denoiser also reads where the day's four places are, in the ego frame (an oracle
+    input: the motion does not say)."""
     if cfg.model.method != "hierarchical":
         raise SystemExit(f"goal: model.method must be hierarchical (got {cfg.model.method!r})")
     d, e, diff = cfg.data, cfg.eval, cfg.diffusion
@@ -258,7 +261,8 @@ def goal_only(args, cfg):
     for step in range(cfg.train.steps):
         idx = rng.choice(len(w), cfg.train.batch)
         b = model.prepare(bt(idx))
-        loss = model.diffusion.loss(model.goal_net, b["goal"], drop_prob=diff.cond_drop, cond=goal_condition(b, "train", idx))
+        loss = model.diffusion.loss(model.goal_net, b["goal"], drop_prob=diff.cond_drop,
+                                    cond=goal_condition(b, "train", idx))
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)

@@ -86,7 +86,8 @@ def main():
     for r in results["captures"]:
         print(f"{r['capture']}: read-only {r['read_only_fps']:.1f} frames/s; ingest (every frame) "
               f"{r['ingest_all_frames_fps']:.1f} frames/s = {r['ingest_all_frames_vs_read_only']:.2f}x the "
-              f"read-only time; ingest at 10 fps {r['ingest_at_10fps_frames']} frames in {r['ingest_at_10fps_s']:.1f} s")
+              f"read-only time; ingest at 10 fps {r['ingest_at_10fps_frames']} frames in "
+              f"{r['ingest_at_10fps_s']:.1f} s")
     print(f"wrote {out}")
 
 

@@ -3,7 +3,8 @@
 Training: source frames 0-598 (300 frames) with their reference poses, plus renders of their fused
 scan; test: frames 600-998 (every 2nd stored frame: 100 frames), never seen in training. Reported per
 model (``absolute``: pose regression, the reference's design; ``coordinates``: scene coordinates +
-PnP, and the same model fitted to the test frame's depth, ``coordinates+depth``): median translation and rotation error, the share within 0.25 m / 10° and 5 cm / 5°, the
+PnP, and the same model fitted to the test frame's depth, ``coordinates+depth``): median translation
+and rotation error, the share within 0.25 m / 10° and 5 cm / 5°, the
 correlation of the predicted σ with the error, training time and inference ms/frame. Beside them, in
 the same run: the best constant prediction and the oracle nearest training pose (what perfect image
 retrieval over the training frames would give). Published figures for context (averages over the 7
@@ -58,7 +59,8 @@ def errors(T: np.ndarray, test) -> tuple[np.ndarray, np.ndarray]:
 
 def summary(t: np.ndarray, r: np.ndarray) -> dict:
     return {"median_m": float(np.median(t)), "median_deg": float(np.median(r)),
-            "within_25cm_10deg": float(np.mean((t < 0.25) & (r < 10))), "within_5cm_5deg": float(np.mean((t < 0.05) & (r < 5))),
+            "within_25cm_10deg": float(np.mean((t < 0.25) & (r < 10))),
+            "within_5cm_5deg": float(np.mean((t < 0.05) & (r < 5))),
             "found": float(np.isfinite(t).mean())}
 
 
@@ -97,7 +99,8 @@ def main() -> None:
     p.add_argument("--set", action="append", default=[], dest="overrides")
     p.add_argument("--tag", default="")
     p.add_argument("--split", choices=["test", "val"], default="test",
-                   help="val: train on source frames 0-398, test on 400-598 (to choose settings without the test frames)")
+                   help="val: train on source frames 0-398, test on 400-598 "
+                        "(to choose settings without the test frames)")
     p.add_argument("--pnp-px", default="", help="comma-separated PnP inlier thresholds to evaluate as well")
     args = p.parse_args()
     setup_logging()

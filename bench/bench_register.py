@@ -148,12 +148,12 @@ def sfm_baseline(ws: Workspace) -> dict:
     centres = {im.name: im.projection_center() for im in model.images.values() if im.has_pose}
     got = [i for i, nm in enumerate(names) if nm in centres]
     P = np.array([centres[names[i]] for i in got])
-    Q, O = np.array(ref)[got], np.array(ours)[got]
+    Q, ours_centres = np.array(ref)[got], np.array(ours)[got]
     return {"keyframes": len(names), "registered_keyframes": len(got), "models": len(models), "seconds": seconds,
             "sfm_ate_sim3_m": keyframe_ate(P, Q, True),
-            "ours_ate_sim3_m_same_keyframes": keyframe_ate(O, Q, True),
-            "ours_ate_rigid_m_same_keyframes": keyframe_ate(O, Q, False),
-            "sfm_vs_ours_sim3_m": keyframe_ate(P, O, True)}
+            "ours_ate_sim3_m_same_keyframes": keyframe_ate(ours_centres, Q, True),
+            "ours_ate_rigid_m_same_keyframes": keyframe_ate(ours_centres, Q, False),
+            "sfm_vs_ours_sim3_m": keyframe_ate(P, ours_centres, True)}
 
 
 def main():
@@ -182,7 +182,8 @@ def main():
              f"{100 * sfm['ours_ate_sim3_m_same_keyframes']:.1f} cm on the same keyframes, {sfm['seconds']:.0f} s"
              if sfm["registered_keyframes"] else ""))
     for n, v in ours["videos"].items():
-        print(f"  {n}: {100 * v.get('translation_m', float('nan')):.1f} cm, {v.get('rotation_deg', float('nan')):.2f} deg")
+        print(f"  {n}: {100 * v.get('translation_m', float('nan')):.1f} cm, "
+              f"{v.get('rotation_deg', float('nan')):.2f} deg")
     print(f"wrote {out}")
 
 

@@ -108,7 +108,8 @@ def main():
         if name not in run:
             # a step run before its result was kept: its workspace is compared, its time is unknown here
             result["stages"][name] = json.loads(kept.read_text()) if kept.is_file() else None
-            print(f"{name}: not rerun" + ("" if kept.is_file() else f" and no {kept.name}: its time is not in this result"))
+            print(f"{name}: not rerun" + ("" if kept.is_file()
+                                          else f" and no {kept.name}: its time is not in this result"))
             continue
         out = subprocess.run([sys.executable, __file__, "--stage", name, "--captures", str(args.captures)],
                              check=True, capture_output=True, text=True).stdout
@@ -120,7 +121,8 @@ def main():
     result["comparison"] = compare(args.captures)
     st = result["stages"]
     timed = st["incremental"] is not None and st["batch"] is not None
-    result["incremental_over_batch_time"] = st["incremental"]["register_s"] / st["batch"]["register_s"] if timed else None
+    result["incremental_over_batch_time"] = (st["incremental"]["register_s"] / st["batch"]["register_s"]
+                                             if timed else None)
     name = "register_month" + ("" if len(run) == len(STAGES) else "-rerun-" + "-".join(run))
     out = ROOT / "bench" / "results" / f"{name}.json"
     out.write_text(json.dumps(result, indent=2))
@@ -129,7 +131,8 @@ def main():
         print(f"adding the 26th video: {st['incremental']['register_s']:.0f} s incrementally, "
               f"{st['batch']['register_s']:.0f} s in a batch of all ({result['incremental_over_batch_time']:.2f}x)")
     print(f"ATE incremental {100 * c['incremental_ate_m']:.1f} cm, batch {100 * c['batch_ate_m']:.1f} cm; "
-          f"same states {c['same_states']}; largest position difference {100 * (c['max_position_difference_m'] or 0):.2f} cm")
+          f"same states {c['same_states']}; largest position difference "
+          f"{100 * (c['max_position_difference_m'] or 0):.2f} cm")
     print(f"wrote {out}")
 
 

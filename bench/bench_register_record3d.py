@@ -47,7 +47,8 @@ def main():
     config, overrides, tag = register_args("first")
     ws, report, seconds = register_fresh(WORK, split, config)
     regs = load_registration(ws)
-    result = {"overrides": overrides, "register_s": seconds, "videos": report["videos"], "edges": report["edges"] | {"verification_failures": None}}
+    result = {"overrides": overrides, "register_s": seconds, "videos": report["videos"],
+              "edges": report["edges"] | {"verification_failures": None}}
     if all(r.state == "registered" for r in regs.values()):
         est = np.concatenate([regs[n].T_world_cam for n in ("first", "second")])
         phone = np.concatenate([ws.video(n).poses("device") for n in ("first", "second")])
@@ -55,7 +56,8 @@ def main():
         err = np.linalg.norm(aligned[:, :3, 3] - phone[:, :3, 3], axis=1)
         rot = np.degrees([rotation_angle(a[:3, :3].T @ p[:3, :3]) for a, p in zip(aligned, phone)])
         second = np.arange(len(err)) >= len(regs["first"].T_world_cam)
-        result |= {"ate_vs_phone_m": float(np.sqrt((err**2).mean())), "second_half_translation_m": float(err[second].mean()),
+        result |= {"ate_vs_phone_m": float(np.sqrt((err**2).mean())),
+                   "second_half_translation_m": float(err[second].mean()),
                    "second_half_rotation_deg": float(rot[second].mean()), "frames": len(err)}
         print(f"ATE against the phone's poses {100 * result['ate_vs_phone_m']:.1f} cm; second half "
               f"{100 * result['second_half_translation_m']:.1f} cm, {result['second_half_rotation_deg']:.2f} deg")

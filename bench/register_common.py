@@ -29,7 +29,8 @@ def register_args(walkthrough: str) -> tuple[RegisterConfig, list[str], str]:
     return load_config(RegisterConfig, None, args.overrides + [f"walkthrough={walkthrough}"]), args.overrides, args.tag
 
 
-def register_fresh(work: Path, make_folders: Callable[[], list[Path]], config: RegisterConfig) -> tuple[Workspace, dict, float]:
+def register_fresh(work: Path, make_folders: Callable[[], list[Path]],
+                   config: RegisterConfig) -> tuple[Workspace, dict, float]:
     """``work`` emptied, the capture folders ``make_folders()`` writes there ingested into a new workspace
     ``work/ws`` and registered: (workspace, report, seconds of registration)."""
     setup_logging()

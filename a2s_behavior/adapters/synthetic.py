@@ -107,7 +107,8 @@ def world_places(videos: int, frames: int, seed: int = 0, days: int | None = Non
 
 
 def oracle_futures(starts: dict[int, list[int]], k: int, future: int, videos: int, frames: int, seed: int = 0,
-                   days: int | None = None, agent: str = "cat", fps: float = 10.0, rollout_seed: int | None = 0) -> dict:
+                   days: int | None = None, agent: str = "cat", fps: float = 10.0,
+                   rollout_seed: int | None = 0) -> dict:
     """What the simulator itself predicts: for agent video ``i`` (0-based, as ``simulate_world`` orders
     them) and each frame t of ``starts[i]``, the simulation's full state after frame t (policy and
     observer, hidden timers and plans included) rolled forward ``future`` frames ``k`` times with fresh

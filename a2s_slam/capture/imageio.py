@@ -53,7 +53,8 @@ def decode_lzfse(data: bytes, name: str, dtype, shape: tuple[int, int]) -> np.nd
         raise BadFrameError(name, f"not valid lzfse data ({e})") from None
     expected = int(np.prod(shape)) * np.dtype(dtype).itemsize
     if len(raw) != expected:
-        raise BadFrameError(name, f"decompresses to {len(raw)} bytes, expected {expected} ({shape} {np.dtype(dtype).name})")
+        raise BadFrameError(name, f"decompresses to {len(raw)} bytes, expected {expected} "
+                                  f"({shape} {np.dtype(dtype).name})")
     return np.frombuffer(raw, dtype=dtype).reshape(shape).copy()
 
 

@@ -39,14 +39,16 @@ def data_args(files):
 
 def test_train_sample_eval(tmp_path, files):
     assert run(["train", "--out", str(tmp_path / "m"), *data_args(files), *TINY]) == 0
-    assert (tmp_path / "m" / "checkpoint.pt").exists() and "dataset: motion" in (tmp_path / "m" / "config.yaml").read_text()
+    assert ((tmp_path / "m" / "checkpoint.pt").exists()
+            and "dataset: motion" in (tmp_path / "m" / "config.yaml").read_text())
     out = tmp_path / "s.npz"
     assert run(["sample", "--checkpoint", str(tmp_path / "m"), "--motion", files[1], "--frame", "30",
                 "--k", "3", "--goal", "2.0", "2.5", "0.2", "--out", str(out)]) == 0
     s = np.load(out)
     assert s["path"].shape == (3, 12, 3) and s["body"].shape == (3, 12, 225)
     assert np.allclose(s["goal"], [2.0, 2.5, 0.2], atol=1e-5)  # the fixed goal, back in the world frame
-    assert run(["eval", "--out", str(tmp_path / "e"), "--methods", "ours,location_prior", *data_args(files), *TINY]) == 0
+    assert run(["eval", "--out", str(tmp_path / "e"), "--methods", "ours,location_prior", *data_args(files),
+                *TINY]) == 0
     res = json.loads((tmp_path / "e" / "eval.json").read_text())["methods"]
     assert set(res) == {"ours", "location_prior"} and res["ours"]["free"]["trials"] == 2
 

@@ -13,8 +13,8 @@ import numpy as np
 import open3d as o3d
 import pycolmap
 import pytest
-from support import SEVENSCENES, link_slice, need, ramp_rgb, write_png16, write_rgb
 from PIL import Image
+from support import SEVENSCENES, link_slice, need, ramp_rgb, write_png16, write_rgb
 
 from a2s_slam.capture import open_capture
 from a2s_slam.capture.ingest import IngestConfig, ingest

@@ -69,7 +69,8 @@ def test_recovers_ground_truth():
     drift = max_error(g.initial, gt)
     res = g.optimize()
     rot, trans = max_error(res.poses, gt)
-    # 39 odometry steps of 1 cm / 0.6 deg drift by ~0.3 m; the loops pull it back within 15 cm, 3.5 deg (estimation noise: plain LM is the same).
+    # 39 odometry steps of 1 cm / 0.6 deg drift by ~0.3 m; the loops pull it back within 15 cm, 3.5 deg (estimation
+    # noise: plain LM is the same).
     assert drift[1] > 0.2 and trans < 0.15 and rot < np.radians(3.5)
     assert res.rejected == [] and len(res.components) == 1 and res.cost_final < res.cost_initial
     assert res.gauge_keys == []  # anchor(0) holds the gauge
@@ -248,7 +249,8 @@ def test_non_keyframes_follow_their_keyframes():
     assert attach_to_keyframes(frame_times, kf_times, rule="preceding").tolist() == [0, 0, 1, 2]
     old = {10: np.eye(4), 11: pose_from_quat_trans([0, 0, 0, 1], [1, 0, 0])}
     new = {10: pose_from_quat_trans([0, 0, np.sin(0.25), np.cos(0.25)], [0, 2, 0]), 11: old[11]}
-    frames = np.stack([pose_from_quat_trans([0, 0, 0, 1], [0.5, 0, 0]), pose_from_quat_trans([0, 0, 0, 1], [1.2, 0, 0])])
+    frames = np.stack([pose_from_quat_trans([0, 0, 0, 1], [0.5, 0, 0]),
+                       pose_from_quat_trans([0, 0, 0, 1], [1.2, 0, 0])])
     moved = follow_keyframes(frames, [10, 11], old, new)
     # Frame 0 keeps its pose relative to keyframe 10; frame 1's keyframe did not move.
     assert np.allclose(np.linalg.inv(new[10]) @ moved[0], np.linalg.inv(old[10]) @ frames[0])

@@ -94,7 +94,8 @@ class GenericSource(CaptureSource):
         return len(self.stems)
 
     def meta(self, i: int) -> FrameMeta:
-        return FrameMeta(source_index=i, timestamp=float(self.t[i]), K_rgb=self.K_rgb.copy(), K_depth=self.K_depth.copy())
+        return FrameMeta(source_index=i, timestamp=float(self.t[i]), K_rgb=self.K_rgb.copy(),
+                         K_depth=self.K_depth.copy())
 
     def timestamps(self) -> np.ndarray:
         return self.t.copy()

@@ -88,7 +88,8 @@ class Record3DSource(CaptureSource):
         try:
             m = json.loads(self.store.read("metadata"))
         except (OSError, KeyError, FileNotFoundError):
-            raise CaptureError(f"{label}: missing; a Record3D export has a 'metadata' JSON file beside 'rgbd/'") from None
+            raise CaptureError(f"{label}: missing; a Record3D export has a 'metadata' JSON file "
+                               "beside 'rgbd/'") from None
         except json.JSONDecodeError as e:
             raise CaptureError(f"{label}: not valid JSON ({e})") from None
         missing = [k for k in ("K", "w", "h", "fps", "poses") if k not in m]

@@ -90,5 +90,6 @@ class SevenScenesSource(CaptureSource):
 
     def files(self) -> list[Path]:
         intr = [f / "camera-intrinsics.txt" for f in (self.path, self.path.parent)]
-        return [f for f in intr if f.is_file()][:1] + [d[n] for n in self.ids for d in (self.color, self.depth, self.pose) if n in d]
+        return [f for f in intr if f.is_file()][:1] + [d[n] for n in self.ids
+                                                       for d in (self.color, self.depth, self.pose) if n in d]
 
