@@ -22,6 +22,8 @@ class DataConfig(StrictModel):
     root: str | None = Field(None, description="dataset folder (eth-ucy, dog; default ../shared/data/...) or, for "
                              "synthetic, a world written by a2s-synth (default: simulated, no rendering)")
     scene: Literal["eth", "hotel", "univ", "zara1", "zara2"] = Field("eth", description="eth-ucy: the left-out scene")
+    heading_steps: int = Field(1, ge=1, description="eth-ucy: a pedestrian faces the way it moved over its last "
+                               "N steps (never a later one: the ego frame is the last observed step's pose)")
     videos: int = Field(200, ge=2, description="synthetic: simulated agent videos")
     frames: int = Field(600, ge=10, description="synthetic: frames per simulated video")
     days: int = Field(50, ge=1, description="synthetic: days (the furniture moves between days)")

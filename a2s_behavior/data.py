@@ -89,6 +89,14 @@ def heading_of(T_world_x: np.ndarray) -> np.ndarray:
     return np.arctan2(x[..., 1], x[..., 0])
 
 
+def hold_last(yaw: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """``yaw`` where ``valid``, else its last valid value; before the first valid step, ``yaw`` as it is.
+    Causal: the result at step k depends on steps <= k only (a window's ego frame is its last
+    observed step's heading, so a later step must not shape it)."""
+    idx = np.maximum.accumulate(np.where(valid, np.arange(len(yaw)), -1))
+    return np.where(idx >= 0, yaw[np.maximum(idx, 0)], yaw)
+
+
 def planar_pose(xyz: np.ndarray, yaw: np.ndarray) -> np.ndarray:
     """(N, 4, 4) poses at ``xyz`` facing ``yaw`` about z: the root of agents known only by a position."""
     xyz, yaw = np.atleast_2d(xyz), np.atleast_1d(yaw)

@@ -17,6 +17,13 @@ from a2s_behavior.config import DataConfig
 from a2s_behavior.data import Motion, MotionError, load_motion
 
 SHARED = Path("..") / "shared" / "data"
+# Bumped when an adapter's output changes, so that models trained on the old output retrain
+# (``train`` compares it with the checkpoint's): eth-ucy 2 = headings from backward differences, causal.
+DATA_VERSION = {"eth-ucy": 2}
+
+
+def data_version(dataset: str) -> int:
+    return DATA_VERSION.get(dataset, 1)
 
 
 def load_split(d: DataConfig) -> tuple[list[Motion], list[Motion]]:
@@ -30,7 +37,8 @@ def load_split(d: DataConfig) -> tuple[list[Motion], list[Motion]]:
         return motions[:-d.test_videos], motions[-d.test_videos:]
     if d.dataset == "eth-ucy":
         train_files, test_files = eth_ucy.split(d.scene, d.root or SHARED / "eth-ucy")
-        read = lambda files: [m for f in files for m in eth_ucy.read_tracks(f, d.max_observers)]
+        read = lambda files: [m for f in files
+                              for m in eth_ucy.read_tracks(f, d.max_observers, heading_steps=d.heading_steps)]
         return read(train_files), read(test_files)
     if d.dataset == "dog":
         train, test = [], []

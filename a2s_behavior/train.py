@@ -15,6 +15,7 @@ from pydantic import ValidationError
 
 from a2s_behavior.baselines import LocationPrior
 from a2s_behavior.config import BehaviorConfig
+from a2s_behavior.datasets import data_version
 from a2s_behavior.encode import Windows, WindowSpec, crop_scenes
 from a2s_behavior.model import BehaviorModel, window_stats
 from a2s_slam.config import dump
@@ -96,7 +97,8 @@ def train(cfg: BehaviorConfig, windows: Windows, out_dir: str | Path, resume: bo
     spec = cfg.data.spec(ego=cfg.model.frame == "ego")
     if cfg.model.method == "location_prior":
         prior = LocationPrior.fit(windows, cfg.diffusion.goal_pool)
-        _save(out_dir / CHECKPOINT, {"config": cfg.model_dump(mode="json"), "prior": prior.state(), "step": 0})
+        _save(out_dir / CHECKPOINT, {"config": cfg.model_dump(mode="json"), "prior": prior.state(), "step": 0,
+                                     "data_version": data_version(cfg.data.dataset)})
         return prior
     if cfg.train.augments and (cfg.model.use_scene or windows.body.shape[-1]):
         raise A2SError("train.mirror and train.speed_scale are for data without a scene or a body (ETH/UCY): "
@@ -130,16 +132,19 @@ def train(cfg: BehaviorConfig, windows: Windows, out_dir: str | Path, resume: bo
             sched.step()
             step += 1
             bar.update(task, completed=step,
-                       description=f"train {cfg.model.method} " + " ".join(f"{k} {v.item():.3f}" for k, v in losses.items()))
+                       description=f"train {cfg.model.method} " + " ".join(f"{k} {v.item():.3f}"
+                                                                           for k, v in losses.items()))
             if step % cfg.train.checkpoint_every == 0 or step == cfg.train.steps:
                 _save(path, {"config": cfg.model_dump(mode="json"), "config_hash": training_hash(cfg), "step": step,
+                             "data_version": data_version(cfg.data.dataset),
                              "stats": model.stats, "state": model.state_dict(), "optimizer": opt.state_dict(),
                              "scheduler": sched.state_dict()})
     model.eval()
     return model
 
 
-SAMPLING_ONLY = {"eval": None, "diffusion": ("guidance", "sampler", "goal_sampler", "ddim_steps", "clip_x0", "goal_pool")}
+SAMPLING_ONLY = {"eval": None,
+                 "diffusion": ("guidance", "sampler", "goal_sampler", "ddim_steps", "clip_x0", "goal_pool")}
 
 
 def training_hash(cfg: BehaviorConfig) -> str:
@@ -155,11 +160,13 @@ def training_hash(cfg: BehaviorConfig) -> str:
 def _trained_as(ck: dict) -> str | None:
     """The training hash of a checkpoint's own config, recomputed: a checkpoint stays valid when a
     later version adds a sampling-only key or a key whose default is the old behaviour (the hash
-    stored beside it would not); None when the config no longer validates (a key was removed)."""
+    stored beside it would not); None when the config no longer validates (a key was removed) or its
+    data came from an older version of the dataset's adapter (``datasets.DATA_VERSION``)."""
     try:
-        return training_hash(BehaviorConfig.model_validate(ck["config"]))
+        cfg = BehaviorConfig.model_validate(ck["config"])
     except ValidationError:
         return None
+    return training_hash(cfg) if ck.get("data_version", 1) == data_version(cfg.data.dataset) else None
 
 
 def sampled_as(model, cfg: BehaviorConfig):

@@ -13,6 +13,7 @@ data:
   crop_voxel: 0.2
   root: null
   scene: eth
+  heading_steps: 1
   videos: 200
   frames: 600
   days: 50

@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from a2s_behavior.data import Motion, MotionError, planar_pose, resample
+from a2s_behavior.data import Motion, MotionError, hold_last, planar_pose, resample
 
 SOURCE_FPS = 60.0
 N_JOINTS = 27
@@ -103,15 +103,12 @@ def to_z_up(joints_yup: np.ndarray) -> np.ndarray:
 
 
 def body_heading(joints: np.ndarray) -> np.ndarray:
-    """(N,) yaw of the pelvis -> neck direction on the floor (z up); held where that is near vertical."""
+    """(N,) yaw of the pelvis -> neck direction on the floor (z up); where that is near vertical, the
+    last frame's where it was not (before any such frame, the yaw as it is: never a later frame's)."""
     axis = joints[:, NECK, :2] - joints[:, PELVIS, :2]
     yaw = np.arctan2(axis[:, 1], axis[:, 0])
     ok = np.hypot(axis[:, 0], axis[:, 1]) >= MIN_AXIS
-    if not ok.any():
-        return np.zeros(len(joints))
-    idx = np.maximum.accumulate(np.where(ok, np.arange(len(yaw)), 0))
-    idx[: int(np.argmax(ok))] = int(np.argmax(ok))
-    return yaw[idx]
+    return hold_last(yaw, ok)
 
 
 def read_clip(path: str | Path, fps: float | None = 10.0) -> Motion:

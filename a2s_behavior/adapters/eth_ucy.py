@@ -17,9 +17,11 @@ step-6 one, in which case its true time step is 10/6 x 0.4 s. The benchmark uses
 module (``dt`` overrides it).
 
 A pedestrian is one ``Motion`` per run of consecutive steps (split where steps are missing; in these
-files no pedestrian has a gap). Root: ``planar_pose`` at (x, y, 0) facing the velocity (central
-differences; where slower than ``STILL_SPEED`` it keeps the previous heading). Observers: the other
-pedestrians present at that step, nearest first, z = 0, NaN where fewer are present.
+files no pedestrian has a gap). Root: ``planar_pose`` at (x, y, 0) facing the velocity of the last
+step (backward differences, so that a step's heading uses no later position: a window's ego frame
+is its last observed step's pose; where slower than ``STILL_SPEED`` it keeps the previous heading).
+Observers: the other pedestrians present at that step, nearest first, z = 0, NaN where fewer are
+present.
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from a2s_behavior.data import Motion, MotionError, planar_pose
+from a2s_behavior.data import Motion, MotionError, hold_last, planar_pose
 
 DT = 0.4  # seconds per annotation step (the benchmark's 2.5 Hz)
 STILL_SPEED = 0.1  # m/s: slower than this the heading is held
@@ -134,22 +136,18 @@ def frame_step(path: str | Path) -> int:
 
 # ------------------------------------------------------------------------------------- tracks
 
-def _hold(yaw: np.ndarray, moving: np.ndarray) -> np.ndarray:
-    """``yaw`` where ``moving``, else the last moving value (the first one before any; 0 if never)."""
-    if not moving.any():
-        return np.zeros_like(yaw)
-    idx = np.where(moving, np.arange(len(yaw)), 0)
-    idx = np.maximum.accumulate(idx)
-    idx[: int(np.argmax(moving))] = int(np.argmax(moving))
-    return yaw[idx]
-
-
-def heading_from_velocity(xy: np.ndarray, t: np.ndarray, still_speed: float = STILL_SPEED) -> np.ndarray:
-    """(N,) yaw of the velocity of a planar track (central differences), held where it is nearly still."""
+def heading_from_velocity(xy: np.ndarray, t: np.ndarray, still_speed: float = STILL_SPEED,
+                          steps: int = 1) -> np.ndarray:
+    """(N,) yaw of the velocity of a planar track, causal: at step k the mean velocity over the last
+    ``steps`` steps, (xy[k] − xy[k−s]) / (t[k] − t[k−s]) with s = min(k, steps) (step 0 takes step 1's),
+    held where slower than ``still_speed``."""
     if len(xy) < 2:
         return np.zeros(len(xy))
-    v = np.gradient(xy, t, axis=0)
-    return _hold(np.arctan2(v[:, 1], v[:, 0]), np.hypot(v[:, 0], v[:, 1]) >= still_speed)
+    k = np.arange(len(xy))
+    back = np.maximum(k - steps, 0)
+    back[0], k[0] = 0, 1
+    v = (xy[k] - xy[back]) / (t[k] - t[back])[:, None]
+    return hold_last(np.arctan2(v[:, 1], v[:, 0]), np.hypot(v[:, 0], v[:, 1]) >= still_speed)
 
 
 def _nearest_others(table: _Table, max_others: int) -> tuple[np.ndarray, np.ndarray]:
@@ -170,9 +168,10 @@ def _nearest_others(table: _Table, max_others: int) -> tuple[np.ndarray, np.ndar
     return index, values
 
 
-def read_tracks(path: str | Path, max_others: int = 8, dt: float = DT) -> list[Motion]:
+def read_tracks(path: str | Path, max_others: int = 8, dt: float = DT, heading_steps: int = 1) -> list[Motion]:
     """One ``Motion`` per pedestrian per run of consecutive steps, in pedestrian-id order; named
-    ``<file stem>/ped<id>_<run>``. Timestamps ``frame_id / step * dt`` seconds; observers (N, max_others, 3)."""
+    ``<file stem>/ped<id>_<run>``. Timestamps ``frame_id / step * dt`` seconds; observers (N, max_others, 3);
+    headings from the last ``heading_steps`` steps (``heading_from_velocity``)."""
     table = _Table(path)
     index, others = _nearest_others(table, max_others)
     stem = Path(path).stem
@@ -181,7 +180,7 @@ def read_tracks(path: str | Path, max_others: int = 8, dt: float = DT) -> list[M
         for run, (a, b) in enumerate(table.runs(j)):
             xy = table.xy[a:b, j]
             t = table.frame_of(np.arange(a, b)) / table.step * dt
-            yaw = heading_from_velocity(xy, t, STILL_SPEED)
+            yaw = heading_from_velocity(xy, t, STILL_SPEED, heading_steps)
             obs = np.concatenate([others[index[a:b, j]], np.zeros((b - a, max_others, 1))], axis=-1)
             obs[np.isnan(obs[..., 0]), 2] = np.nan
             out.append(Motion(name=f"{stem}/ped{pid}_{run}", timestamps=t,

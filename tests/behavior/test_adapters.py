@@ -12,6 +12,7 @@ from support import DATA, need
 
 from a2s_behavior.adapters import dog_mocap, eth_ucy
 from a2s_behavior.data import MotionError
+from a2s_behavior.encode import WindowSpec, make_windows
 
 ETH_UCY = DATA / "eth-ucy"
 DOG = DATA / "dog-mocap"
@@ -97,16 +98,38 @@ def test_eth_ucy_heading_follows_velocity(stem):
         xy = m.root_xyz[:, :2]
         if len(xy) < 3:
             continue
-        v = (xy[2:] - xy[:-2]) / 0.8
+        v = (xy[1:] - xy[:-1]) / 0.4  # the last step's velocity: no later position
         fast = np.hypot(v[:, 0], v[:, 1]) > 0.3
-        err = angle_between(m.heading[1:-1], np.arctan2(v[:, 1], v[:, 0]))[fast]
+        err = angle_between(m.heading[1:], np.arctan2(v[:, 1], v[:, 0]))[fast]
         assert (err < 1e-6).all(), m.name
         checked += fast.sum()
-        # the heading never changes while standing still
-        still = np.hypot(v[:, 0], v[:, 1]) < 0.05
-        held = still[1:] & still[:-1]
-        assert (np.abs(np.diff(m.heading[1:-1]))[held] < 1e-12).all(), m.name
+        # once it has moved, the heading never changes while standing still
+        speed = np.hypot(v[:, 0], v[:, 1])
+        still = (speed < 0.05) & np.maximum.accumulate(speed >= eth_ucy.STILL_SPEED)
+        assert (np.abs(np.diff(m.heading))[still] < 1e-12).all(), m.name
     assert checked > 1000
+
+
+def test_eth_ucy_windows_see_no_future(tmp_path):
+    """A window's inputs (past, observers, its ego frame) are the same whatever the pedestrian does
+    after its last observed step: moving every later position changes only the future."""
+    rng = np.random.default_rng(0)
+    xy = np.cumsum(rng.normal(0.4, 0.2, (40, 2)), 0)
+    other = xy + [2.0, 0.0]
+    rows = lambda a: "".join(f"{10 * k}\t1\t{a[k, 0]}\t{a[k, 1]}\n{10 * k}\t2\t{other[k, 0]}\t{other[k, 1]}\n"
+                             for k in range(len(a)))
+    bent = xy.copy()
+    bent[20:] += np.cumsum(rng.normal(0, 1.0, (20, 2)), 0)
+    spec = WindowSpec(past=8, future=12, fps=2.5)
+    w = []
+    for name, a in (("straight", xy), ("bent", bent)):
+        (tmp_path / f"{name}.txt").write_text(rows(a))
+        w.append(make_windows(eth_ucy.read_tracks(tmp_path / f"{name}.txt")[:1], spec, max_observers=1))
+    t = 19  # the last observed step of the first window whose future is changed
+    i = int(np.nonzero(w[0].frame == t)[0][0])
+    for key in ("past", "observer", "T_world_ego"):
+        np.testing.assert_allclose(getattr(w[1], key)[i], getattr(w[0], key)[i], atol=1e-9, err_msg=key)
+    assert not np.allclose(w[1].path[i], w[0].path[i])
 
 
 @pytest.mark.parametrize("stem", ["crowds_zara02", "students001"])

@@ -11,6 +11,7 @@ from a2s_behavior.data import (
     MotionError,
     SceneGrid,
     check_motion,
+    hold_last,
     load_motion,
     planar_pose,
     resample,
@@ -94,6 +95,16 @@ def test_save_load_round_trip(tmp_path, motions):
     back = load_motion(save_motion(m, tmp_path / "m.npz"))
     assert np.array_equal(back.bones, m.bones) and np.array_equal(back.scene.occupancy, m.scene.occupancy)
     assert back.name == m.name and back.source == str(tmp_path / "m.npz")
+
+
+def test_hold_last_never_looks_ahead():
+    yaw = np.array([0.3, 0.5, 1.0, 2.0, 3.0, -1.0])
+    valid = np.array([False, False, True, False, True, False])
+    np.testing.assert_array_equal(hold_last(yaw, valid), [0.3, 0.5, 1.0, 1.0, 3.0, 3.0])
+    for k in range(len(yaw)):  # changing later steps leaves step k alone
+        later = yaw.copy()
+        later[k + 1:] += 5.0
+        assert hold_last(later, valid)[k] == hold_last(yaw, valid)[k]
 
 
 def test_resample_halves_the_rate():

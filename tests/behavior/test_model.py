@@ -7,12 +7,13 @@ import numpy as np
 import pytest
 import torch
 
+from a2s_behavior import datasets
 from a2s_behavior.adapters.synthetic import simulate_world
 from a2s_behavior.baselines import LocationPrior
 from a2s_behavior.config import BehaviorConfig, variant
 from a2s_behavior.encode import make_windows
 from a2s_behavior.evaluate import evaluate
-from a2s_behavior.train import Batches, augment, load, optimizer, train, training_hash
+from a2s_behavior.train import Batches, _trained_as, augment, load, optimizer, train, training_hash
 from a2s_slam.errors import A2SError
 
 TINY = {"data": {"past": 4, "future": 12, "crop_cells": [16, 16, 4], "crop_voxel": 0.2},
@@ -89,6 +90,14 @@ def test_checkpoint_loads_without_data_and_is_reused(setup, tmp_path):
     first = train(BehaviorConfig.model_validate(short), w, tmp_path).state_dict()
     second = train(BehaviorConfig.model_validate({**short, "train": {**short["train"], "lr": 1e-4}}), w, tmp_path)
     assert not all(torch.equal(x, y) for x, y in zip(second.state_dict().values(), first.values()))
+
+
+def test_checkpoint_of_an_older_adapter_is_not_reused(setup, monkeypatch):
+    cfg, _, _, out = setup
+    ck = torch.load(out / "checkpoint.pt", weights_only=False)
+    assert ck["data_version"] == 1 and _trained_as(ck) == training_hash(cfg)
+    monkeypatch.setitem(datasets.DATA_VERSION, cfg.data.dataset, 2)  # the adapter's output changed since
+    assert _trained_as(ck) is None
 
 
 def test_goal_pool_gives_k_distinct_goals_that_the_paths_follow(setup):
