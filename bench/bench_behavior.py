@@ -112,6 +112,7 @@ def eth_ucy(args, cfg):
         out["scenes"][scene] = {"windows": len(w), "ade": ade, "ade_std": ade_std, "fde": fde, "fde_std": fde_std,
                                 "train_s": t_train}
         print(f"{scene}: {len(w)} windows, ADE {ade:.3f} FDE {fde:.3f} (train {t_train:.0f} s)", flush=True)
+        result_path(args).write_text(json.dumps({**out, "partial": True, "command": " ".join(sys.argv)}, indent=1))
     sc = out["scenes"].values()
     out["average"] = {"ade": float(np.mean([s["ade"] for s in sc])), "fde": float(np.mean([s["fde"] for s in sc]))}
     print(f"average: ADE {out['average']['ade']:.3f} FDE {out['average']['fde']:.3f}")
@@ -307,6 +308,12 @@ def _tag(args) -> str:
     return f"-{args.tag}" if args.tag else ""
 
 
+def result_path(args) -> Path:
+    """bench/results/behavior_<part>[-TAG].json (eth-ucy writes it after each scene too, marked partial)."""
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    return RESULTS / f"behavior_{args.part}{_tag(args)}.json"
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("part", choices=["synthetic", "eth-ucy", "eth-ucy-val", "dog", "speed", "oracle", "goal"])
@@ -343,8 +350,7 @@ def main():
     result = {"synthetic": table_part, "eth-ucy": eth_ucy, "eth-ucy-val": eth_ucy_val, "dog": table_part,
               "speed": speed, "oracle": oracle, "goal": goal_only}[args.part](args, cfg)
     result.update(machine=machine(), wall_s=time.time() - t0, command=" ".join(sys.argv))
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    path = RESULTS / f"behavior_{args.part}{_tag(args)}.json"
+    path = result_path(args)
     path.write_text(json.dumps(result, indent=1))
     print(f"-> {path}")
 
