@@ -162,6 +162,7 @@ class CoordinateHead(nn.Module):
         for d in (1, 2, 4):
             layers += [nn.Conv2d(c, width, 3, 1, d, dilation=d), nn.ReLU(inplace=True)]
             c = width
+        self.context_layers = len(layers)  # the 3x3 part (bfloat16 in training); the 1x1 part after it
         layers += [nn.Conv2d(width, 2 * width, 1), nn.ReLU(inplace=True), nn.Conv2d(2 * width, 2 * width, 1),
                    nn.ReLU(inplace=True), nn.Conv2d(2 * width, 3, 1)]
         self.net = nn.Sequential(*layers)
@@ -169,8 +170,8 @@ class CoordinateHead(nn.Module):
 
     def forward(self, f: torch.Tensor) -> torch.Tensor:
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16):
-            context = self.net[:6](f)
-        return self.net[6:](context.float()).permute(0, 2, 3, 1)  # (N, h, w, 3); the 1x1 regression in float32
+            context = self.net[:self.context_layers](f)
+        return self.net[self.context_layers:](context.float()).permute(0, 2, 3, 1)  # (N, h, w, 3), float32
 
 
 def _block(c_in: int, c_out: int, stride: int) -> nn.Module:

@@ -4,8 +4,8 @@ Training: source frames 0-598 (300 frames) with their reference poses, plus rend
 scan; test: frames 600-998 (every 2nd stored frame: 100 frames), never seen in training. Reported per
 model (``absolute``: pose regression, the reference's design; ``coordinates``: scene coordinates +
 PnP, and the same model fitted to the test frame's depth, ``coordinates+depth``): median translation
-and rotation error, the share within 0.25 m / 10° and 5 cm / 5°, the
-correlation of the predicted σ with the error, training time and inference ms/frame. Beside them, in
+and rotation error, the share within 0.25 m / 10° and 5 cm / 5°, the correlation of the predicted σ
+with the error, training time and inference ms/frame. Beside them, in
 the same run: the best constant prediction and the oracle nearest training pose (what perfect image
 retrieval over the training frames would give). Published figures for context (averages over the 7
 scenes, not this split): PoseNet 0.44 m / 10.4°, MapNet 0.21 m / 7.8° (RedKitchen alone: 0.23 m / 4.9°).

@@ -122,7 +122,7 @@ def test_eth_ucy_windows_see_no_future(tmp_path):
     bent[20:] += np.cumsum(rng.normal(0, 1.0, (20, 2)), 0)
     spec = WindowSpec(past=8, future=12, fps=2.5)
     w = []
-    for name, a in (("straight", xy), ("bent", bent)):
+    for name, a in (("walked", xy), ("bent", bent)):
         (tmp_path / f"{name}.txt").write_text(rows(a))
         w.append(make_windows(eth_ucy.read_tracks(tmp_path / f"{name}.txt")[:1], spec, max_observers=1))
     t = 19  # the last observed step of the first window whose future is changed

@@ -94,10 +94,10 @@ def placed(loc, frames):
 # head trained in bfloat16, which precision auto picks here, and in float32), as fractions of the
 # constant prediction's median error: held-out walkthrough frames 0.23-0.59 in translation (the
 # absolute head's seed 2 at 0.59) and 0.07-0.36 in rotation; the other days' frames 0.31-0.63 in
-# rotation but 0.73-0.98 in translation. On
-# this world (96 x 72 images, repeating wallpaper, other days' views mostly of wall and floor) neither
-# head places other days' frames reliably closer than the constant guess, so the test does not claim it
-# (an earlier version did, at 0.8, and passed or failed by the CPU's floating-point rounding).
+# rotation but 0.73-0.98 in translation. On this world (96 x 72 images, repeating wallpaper, other
+# days' views mostly of wall and floor) neither head places other days' frames reliably closer than
+# the constant guess, so the test does not claim it (an earlier version did, at 0.8, and passed or
+# failed by the CPU's floating-point rounding).
 @pytest.mark.parametrize("model", ["absolute", "coordinates"])
 def test_tiny_localizer_beats_a_constant_prediction(tiny, model):
     walk, held, others, localizer = tiny
