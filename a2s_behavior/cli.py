@@ -11,6 +11,7 @@ import numpy as np
 import torch
 
 from a2s_behavior import datasets
+from a2s_behavior.baselines import LocationPrior
 from a2s_behavior.config import VARIANTS, BehaviorConfig, variant
 from a2s_behavior.data import heading_of, load_motion
 from a2s_behavior.encode import Windows, from_frame, make_windows, to_frame, window_at
@@ -31,6 +32,10 @@ from a2s_slam.log import log, out, setup_logging
 def usable_motions(cfg: BehaviorConfig, motions):
     """The motions windows are cut from: all of them, except that ETH/UCY and the dog skip their tracks
     shorter than one window (elsewhere ``check_motion`` refuses a short track, naming its file)."""
+    if not motions:
+        raise A2SError(f"no {cfg.data.dataset} motions to cut windows from"
+                       + (" (data.train_files / data.test_files is empty: list the motion .npz files)"
+                          if cfg.data.dataset == "motion" else ""))
     if cfg.data.dataset not in datasets.SKIP_SHORT:
         return motions
     kept = datasets.usable(motions, cfg.data.past + cfg.data.future)
@@ -116,7 +121,9 @@ def main(argv=None):
 
 
 def _config(args, default: str) -> BehaviorConfig:
-    path = args.config or (Path("configs") / default if (Path("configs") / default).exists() else None)
+    """--config, else ``default`` from ./configs or the repository's configs/, else the defaults."""
+    shipped = [d / default for d in (Path("configs"), Path(__file__).resolve().parents[1] / "configs")]
+    path = args.config or next((f for f in shipped if f.exists()), None)
     return load_config(BehaviorConfig, path, args.overrides)
 
 
@@ -132,6 +139,7 @@ def eval_cmd(args):
     for m in methods:
         variant(cfg, m)  # unknown names fail before any training
     train_motions, test_motions = datasets.load_split(cfg.data)
+    usable_motions(cfg, test_motions)  # no test data stops here, before any training
     results = {"config": cfg.model_dump(mode="json"), "methods": {}}
     path = args.out / "eval.json"
     if path.exists():
@@ -166,6 +174,9 @@ def table(methods: dict) -> str:
 
 def sample_cmd(args):
     model = load(args.checkpoint)
+    if isinstance(model, LocationPrior):
+        raise A2SError(f"{args.checkpoint}: a location prior has no config to cut a window with; "
+                       "'a2s-behavior eval --methods location_prior' evaluates it")
     cfg = model.cfg
     spec = cfg.data.spec(ego=cfg.model.frame == "ego")
     w = window_at(load_motion(args.motion), args.frame, spec, cfg.data.max_observers)
@@ -191,7 +202,7 @@ def demo_cmd(args):
     train_motions, test_motions = datasets.load_split(cfg.data)
     model = fit(cfg, args.out / "model", train_motions)
     m = test_motions[-1]
-    spec = cfg.data.spec()
+    spec = cfg.data.spec(ego=cfg.model.frame == "ego")
     samples = {}
     for t in range(spec.past - 1, len(m) - 1, max(1, round(args.every * spec.fps))):
         w = window_at(m, t, spec, cfg.data.max_observers)
@@ -206,13 +217,25 @@ def demo_cmd(args):
 
 def predict_cmd(args):
     cfg = _config(args, "behavior-eth-ucy.yaml")
+    if cfg.data.dataset != args.dataset:
+        raise A2SError(f"predict is for {args.dataset}, but the config has data.dataset: {cfg.data.dataset} "
+                       f"(use configs/behavior-{args.dataset}.yaml)")
     cfg.data.scene = args.scene
+    if args.checkpoint:  # it samples as the config says (--set diffusion.goal_pool=...); its windows as trained
+        model = load(args.checkpoint)
+        if isinstance(model, LocationPrior) or model.cfg.data.dataset != args.dataset:
+            raise A2SError(f"{args.checkpoint}: not a trained {args.dataset} model")
+        if model.cfg.data.scene != args.scene:
+            raise A2SError(f"{args.checkpoint} was trained with '{model.cfg.data.scene}' held out, not "
+                           f"'{args.scene}': it may have seen these test windows")
+        cfg = cfg.model_copy(update={"data": model.cfg.data.model_copy(update={"root": cfg.data.root}),
+                                     "model": model.cfg.model})
+        model = sampled_as(model, cfg)
     train_motions, test_motions = datasets.load_split(cfg.data)
-    # a given checkpoint samples as the config says (--set diffusion.goal_pool=..., ...)
-    model = (sampled_as(load(args.checkpoint), cfg) if args.checkpoint
-             else fit(cfg, args.cache / args.scene, train_motions))
+    if not args.checkpoint:
+        model = fit(cfg, args.cache / args.scene, train_motions)
     w, keys = keyed_test_windows(cfg, test_motions)
-    b = Batches(w, cfg.data.spec(), cfg.model.use_scene)
+    b = Batches(w, cfg.data.spec(ego=cfg.model.frame == "ego"), cfg.model.use_scene)
     s = sample_method(model, w, np.arange(len(w)), b, args.k, torch.Generator().manual_seed(0))
     T = w.T_world_ego
     n, k, F = len(w), args.k, cfg.data.future

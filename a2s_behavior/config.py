@@ -19,8 +19,9 @@ class DataConfig(StrictModel):
     max_observers: int = Field(1, ge=1, description="observers encoded, nearest first")
     crop_cells: tuple[int, int, int] = (32, 32, 8)
     crop_voxel: float = Field(0.2, gt=0)
-    root: str | None = Field(None, description="dataset folder (eth-ucy, dog; default ../shared/data/...) or, for "
-                             "synthetic, a world written by a2s-synth (default: simulated, no rendering)")
+    root: str | None = Field(None, description="dataset folder (eth-ucy, dog; default shared/data/... beside the "
+                             "repository) or, for synthetic, a world written by a2s-synth (default: simulated, "
+                             "no rendering)")
     scene: Literal["eth", "hotel", "univ", "zara1", "zara2"] = Field("eth", description="eth-ucy: the left-out scene")
     heading_steps: int = Field(1, ge=1, description="eth-ucy: a pedestrian faces the way it moved over its last "
                                "N steps (never a later one: the ego frame is the last observed step's pose)")
@@ -61,9 +62,9 @@ class DiffusionConfig(StrictModel):
     goal_sampler: Literal["ddpm", "ddim"] = Field("ddpm", description="sampler of the goal stage (an MLP: all "
                                                   "50 steps cost a few ms)")
     ddim_steps: int = Field(10, ge=1)
-    goal_pool: int = Field(0, ge=0, description="hierarchical: sample this many goals per window and keep the "
-                           "centres of K k-means clusters of them as the K goals (Y-Net's test-time sampling "
-                           "trick; 0 or at most K: the K goals as sampled)")
+    goal_pool: int = Field(0, ge=0, description="hierarchical, Gaussian and location prior: sample this many "
+                           "goals per window and keep the centres of K k-means clusters of them as the K goals "
+                           "(Y-Net's test-time sampling trick; 0 or at most K: the K goals as sampled)")
     clip_x0: float | None = Field(5.0, gt=0, description="bound of the predicted x0 while sampling, in standard "
                                   "deviations of the training data (null: unbounded)")
 

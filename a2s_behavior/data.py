@@ -142,8 +142,16 @@ def load_motion(path: str | Path) -> Motion:
         if key not in z:
             raise MotionError(f"{path}: missing '{key}' (a motion file needs timestamps and T_world_agent; "
                               "see docs/formats.md)")
+    version = int(z["format_version"]) if "format_version" in z else FORMAT_VERSION
+    if version > FORMAT_VERSION:
+        raise MotionError(f"{path}: motion format version {version}, newer than this a2s reads "
+                          f"({FORMAT_VERSION}); update a2s")
     scene = None
     if "scene_occupancy" in z:
+        missing = [k for k in ("scene_origin", "scene_voxel") if k not in z]
+        if missing:
+            raise MotionError(f"{path}: has 'scene_occupancy' but not {' or '.join(repr(k) for k in missing)} "
+                              "(a scene grid needs its origin and voxel size; see docs/formats.md)")
         scene = SceneGrid(z["scene_occupancy"], z["scene_origin"], float(z["scene_voxel"]),
                           z.get("scene_features", None))
     get = {k: (z.get(k, None)) for k in ("bones", "joints", "observers", "T_world_observer")}

@@ -16,7 +16,7 @@ from a2s_behavior.adapters import dog_mocap, eth_ucy, synthetic
 from a2s_behavior.config import DataConfig
 from a2s_behavior.data import Motion, MotionError, load_motion
 
-SHARED = Path("..") / "shared" / "data"
+SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"  # beside the repository, as the tests expect
 # Bumped when an adapter's output changes, so that models trained on the old output retrain
 # (``train`` compares it with the checkpoint's): eth-ucy 2 = headings from backward differences, causal.
 DATA_VERSION = {"eth-ucy": 2}

@@ -14,6 +14,7 @@ from a2s_behavior.cluster import kmeans
 from a2s_behavior.config import BehaviorConfig
 from a2s_behavior.diffusion import Diffusion
 from a2s_behavior.nets import MLP, ControlUNet1D, GoalDenoiser, SceneEncoder
+from a2s_slam.errors import A2SError
 
 
 class Normalizer(nn.Module):
@@ -159,6 +160,9 @@ class BehaviorModel(nn.Module):
         n_goal = rep(self.norm["goal"](goal)) if goal is not None else None
         n_path = rep(self.norm["path"](path)) if path is not None else None
         if self.method == "one_stage":
+            if goal is not None or path is not None:
+                raise A2SError("a 1-stage model samples goal, path and body together: it cannot be given a "
+                               "goal or a path (use a hierarchical or Gaussian model)")
             x = self.diffusion.sample(self.joint_net, (B * k, F, 5 + D), cond=cond("joint"), control=None, **opts)
             n_path, n_body = x[..., :5], x[..., 5:]
         elif self.method == "hierarchical":

@@ -26,21 +26,24 @@ CHECKPOINT = "checkpoint.pt"
 
 
 class Batches:
-    """Tensors of windows ``idx``; the scene crops are computed once and kept as uint8 when they fit."""
+    """Tensors of windows ``idx``; the scene crops are computed once and kept when they fit: as uint8
+    for occupancy alone (in [0, 1]), as float16 with feature channels (any value)."""
 
     def __init__(self, w: Windows, spec: WindowSpec, use_scene: bool, cache_limit_bytes: float = 1.5e9):
         self.w, self.spec, self.use_scene = w, spec, use_scene
         self.channels = next((s.channels().shape[0] for s in w.scenes if s is not None), 1)
         self.cache = None
-        size = len(w) * self.channels * int(np.prod(spec.crop_cells))
+        dtype = torch.uint8 if self.channels == 1 else torch.float16
+        size = len(w) * self.channels * int(np.prod(spec.crop_cells)) * dtype.itemsize
         if use_scene and size <= cache_limit_bytes and any(s is not None for s in w.scenes):
-            self.cache = torch.empty((len(w), self.channels, *spec.crop_cells), dtype=torch.uint8)
+            self.cache = torch.empty((len(w), self.channels, *spec.crop_cells), dtype=dtype)
             chunks = np.array_split(np.arange(len(w)), max(1, len(w) // 256))
             with progress() as bar:
                 task = bar.add_task("scene crops", total=len(w))
                 for idx in chunks:
                     crop = crop_scenes(self.w, idx, spec, self.channels)
-                    self.cache[torch.from_numpy(idx)] = (crop.clamp(0, 1) * 255).round().to(torch.uint8)
+                    cells = (crop.clamp(0, 1) * 255).round() if dtype == torch.uint8 else crop
+                    self.cache[torch.from_numpy(idx)] = cells.to(dtype)
                     bar.advance(task, len(idx))
 
     def __call__(self, idx) -> dict:
@@ -49,8 +52,11 @@ class Batches:
         out = {k: torch.from_numpy(getattr(w, k)[idx]) for k in ("past", "path", "body", "observer")}
         out["goal"] = out["path"][:, -1, :3].clone()
         if self.use_scene:
-            out["scene"] = (self.cache[torch.from_numpy(idx)].float() / 255 if self.cache is not None
-                            else crop_scenes(w, idx, self.spec, self.channels))
+            if self.cache is None:
+                out["scene"] = crop_scenes(w, idx, self.spec, self.channels)
+            else:
+                crop = self.cache[torch.from_numpy(idx)].float()
+                out["scene"] = crop / 255 if self.cache.dtype == torch.uint8 else crop
         return out
 
 

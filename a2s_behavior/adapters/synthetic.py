@@ -18,7 +18,7 @@ from a2s_slam.synth.presets import get_preset
 from a2s_slam.synth.primitives import primitive_table
 
 VOXEL = 0.1  # metres
-HEIGHT = 1.6  # metres of the room kept in the grid (the agent's crop reads the lowest 0.8 m)
+HEIGHT = 1.6  # metres of the room kept in the grid (the default crop, 8 cells of 0.2 m, reads all of it)
 MARGIN = 0.4  # metres of wall around the room
 
 

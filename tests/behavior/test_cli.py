@@ -64,6 +64,17 @@ def test_bad_input_is_one_clear_error(tmp_path, files, capsys):
     assert "no checkpoint" in capsys.readouterr().err
     assert run(["train", "--out", str(tmp_path), *data_args(files)]) == 2  # 40 frames, windows of 64
     assert "shorter than one window" in capsys.readouterr().err
+    assert run(["eval", "--out", str(tmp_path / "e"), "--set", "data.dataset=motion",
+                "--set", f"data.train_files=[{files[0]}]", *TINY]) == 2
+    assert "data.test_files is empty" in capsys.readouterr().err.replace("\n", "")
+    assert not (tmp_path / "e" / "ours").exists()  # stopped before training
+    sample = ["--motion", files[1], "--frame", "30", "--k", "2", "--out", str(tmp_path / "x.npz")]
+    for method, message in (("location_prior", "a location prior has no config"),
+                            ("one_stage", "cannot be given a goal or a path")):
+        assert run(["train", "--out", str(tmp_path / method), "--method", method, *data_args(files), *TINY]) == 0
+        capsys.readouterr()
+        assert run(["sample", "--checkpoint", str(tmp_path / method), *sample, "--goal", "1", "1", "0"]) == 2
+        assert message in capsys.readouterr().err.replace("\n", "")
 
 
 def test_shipped_configs_are_valid_and_behavior_yaml_is_the_defaults():
@@ -104,3 +115,7 @@ def test_predict_writes_every_standard_window_and_samples_as_told(tmp_path, caps
     ade = np.linalg.norm(z["samples"] - z["future"][:, None], axis=-1).mean(-1).min(1).mean()
     assert f"ADE {ade:.3f}" in capsys.readouterr().out
     assert not np.allclose(outs[12]["samples"], z["samples"])  # the pool was used
+    # a model that held out hotel is not scored on eth, whose windows it trained on
+    assert run(["predict", "--scene", "eth", "--checkpoint", str(tmp_path / "m"), "--out", str(tmp_path / "e.npz"),
+                *common]) == 2
+    assert "trained with 'hotel' held out" in capsys.readouterr().err.replace("\n", "")

@@ -128,3 +128,15 @@ def test_bad_input_is_named(damage, message):
     with pytest.raises(MotionError, match=message) as e:
         check_motion(m, 10.0, frames)
     assert "walk.npz" in str(e.value)
+
+
+def test_a_damaged_motion_file_is_named(tmp_path, motions):
+    """A scene without its origin, or a newer format, is one error naming the file, not a KeyError."""
+    z = dict(np.load(save_motion(motions[0], tmp_path / "m.npz")))
+    for name, change, message in (("no-origin", {"scene_origin": None}, "not 'scene_origin'"),
+                                  ("newer", {"format_version": np.array(99)}, "format version 99")):
+        arrays = {k: v for k, v in {**z, **change}.items() if v is not None}
+        np.savez(tmp_path / f"{name}.npz", **arrays)
+        with pytest.raises(MotionError, match=message) as e:
+            load_motion(tmp_path / f"{name}.npz")
+        assert f"{name}.npz" in str(e.value)

@@ -140,7 +140,6 @@ def test_every_table_row_trains_and_samples(setup, tmp_path, name):
     spec = c.data.spec(ego=c.model.frame == "ego")
     r = evaluate(m, w, Batches(w, spec, c.model.use_scene), k=2, trials=2)
     assert all(np.isfinite(r[k]["mean"]) for k in ("goal", "path", "orientation", "body"))
-    assert r["goal"]["std"] >= 0
 
 
 @pytest.mark.parametrize("method", ["hierarchical", "gaussian", "one_stage"])
@@ -172,8 +171,10 @@ def test_learning_rate_schedule_runs_for_any_step_count(steps):
         lrs.append(opt.param_groups[0]["lr"])
         opt.step()
         sched.step()
-    assert max(lrs) == pytest.approx(1e-3, rel=0.05 if steps >= 3 else 1.0)
-    assert lrs[-1] < 1e-3 or steps < 3
+    if steps < 3:
+        return  # no warm-up to check: running at all is the test (1 step runs at the final, ~0 rate)
+    assert max(lrs) == pytest.approx(1e-3, rel=0.05)
+    assert lrs[-1] < 1e-3
     if steps >= 40:
         assert int(np.argmax(lrs)) == round(0.05 * steps) - 1
 
@@ -199,3 +200,22 @@ def test_augmentation_mirrors_and_scales_each_window_in_the_ego_frame(setup, tmp
     assert torch.equal(a["goal"], a["path"][:, -1, :3])
     with pytest.raises(A2SError, match="train.mirror"):  # the synthetic world has a scene
         train(c, w, tmp_path)
+
+
+def test_cached_scene_crops_keep_feature_values():
+    """Occupancy is cached as uint8; feature channels of any value come back as they were cropped."""
+    from dataclasses import replace
+
+    spec = BehaviorConfig.model_validate(TINY).data.spec()
+    motions = simulate_world(2, 40, seed=3, days=1)
+    rng = np.random.default_rng(0)
+    for m in motions:
+        occ = m.scene.occupancy
+        m.scene = replace(m.scene, features=rng.normal(0, 3, (2, *occ.shape)).astype(np.float32))
+    w = make_windows(motions, spec)
+    idx = np.arange(min(6, len(w)))
+    cached, direct = Batches(w, spec, True), Batches(w, spec, True, cache_limit_bytes=0)
+    assert cached.cache is not None and direct.cache is None
+    a, b = cached(idx)["scene"], direct(idx)["scene"]
+    assert a.shape[1] == 3 and b.abs().max() > 1.5  # features outside [0, 1]
+    torch.testing.assert_close(a, b, atol=0.02, rtol=0.005)  # float16

@@ -13,7 +13,8 @@ from a2s_slam.viz import view_command
 
 def test_behaviour_recording_verifies_and_holds_the_samples(tmp_path):
     m = simulate_world(2, 30, seed=4, days=1)[0]
-    samples = {10: {"goal": np.ones((3, 3)), "path": np.ones((3, 5, 3)) * np.arange(5)[:, None]}}
+    samples = {11: {  # an odd frame: the recording steps by 2 and adds each sampled one
+        "goal": np.ones((3, 3)), "path": np.ones((3, 5, 3)) * np.arange(5)[:, None]}}
     rrd = record_behaviour(m, samples, tmp_path / "b.rrd")
     exe = view_command(rrd, web=False)[0]
     assert subprocess.run([exe, "rrd", "verify", str(rrd)], capture_output=True, check=False).returncode == 0
