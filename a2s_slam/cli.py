@@ -157,8 +157,9 @@ def register_main(argv=None):
     args = p.parse_args(argv)
     setup_logging(args.verbose)
     from a2s_slam.pipeline import RegisterConfig, register
-    config = load_config(RegisterConfig, args.config,
-                         args.overrides + ([f"walkthrough={args.walkthrough}"] if args.walkthrough else []))
+    config = load_config(RegisterConfig, args.config, args.overrides)
+    if args.walkthrough:  # a video name as typed, not YAML (2026-11-02 would read as a date)
+        config = config.model_copy(update={"walkthrough": args.walkthrough})
     ws = Workspace(args.workspace)
     log_to_file(ws.path / "logs" / "a2s.log")
     report = register(ws, config)

@@ -599,11 +599,6 @@ class PoseGraph:
             out[i] = _error_rt(np.linalg.inv(p.T_world) @ poses[p.key])
         return out
 
-    def components(self, accepted: dict[int, bool] | None = None) -> list[set[int]]:
-        """Connected components of the poses over the edges (only accepted ones, given a result's ``inlier``)."""
-        edges = [e for i, e in self.edges.items() if accepted is None or accepted.get(i, True)]
-        return _components(self.initial, edges)
-
     # ---- g2o ------------------------------------------------------------------------------------
     def to_g2o(self) -> str:
         """g2o text: VERTEX_SE3:QUAT, EDGE_SE3:QUAT and EDGE_SE3_PRIOR with full information.

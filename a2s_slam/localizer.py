@@ -75,7 +75,7 @@ class LocalizerConfig(StrictModel):
     min_median_depth: float = 0.4  # m; closer renders are inside or against the scan
     tsdf_voxel: float = 0.02  # m
     max_tsdf_resolution: int = 320  # voxels a side at most (320^3 voxels take about 0.6 GB)
-    tsdf_frames: int = 150  # walkthrough frames fused into the scan (evenly spaced)
+    tsdf_frames: int = 150  # every len(frames) // tsdf_frames-th walkthrough frame is fused into the scan
     max_depth: float = 5.0  # m, fused depth
     copies: int = 2  # augmented copies of every view
     cell_dropout: float = 0.2  # absolute model, training: each feature cell zeroed with this probability
@@ -379,11 +379,9 @@ def train_localizer(frames: list, up: np.ndarray, config: LocalizerConfig) -> Lo
     t0 = time.perf_counter()
     frames = frames[::max(1, int(np.ceil(len(frames) / config.max_frames)))]
     up = np.asarray(up, float) / np.linalg.norm(up)
-    images, poses, coords, stats = training_views(frames, up, config.model_copy(
-        update={"renders": config.renders + config.calibration_renders}))
-    n_views = len(images) // config.copies  # views repeat once per augmented copy
-    held = np.arange(n_views - min(config.calibration_renders, stats["renders"] // 2), n_views)  # last renders
-    train = np.setdiff1d(np.arange(len(images)), (held[None] + n_views * np.arange(config.copies)[:, None]).ravel())
+    images, poses, coords, stats, held = training_views(frames, up, config.model_copy(
+        update={"renders": config.renders + config.calibration_renders}), held=config.calibration_renders)
+    train = np.arange(len(images))
     feats = frozen_features(images, config)
     size = (images.shape[2], images.shape[1])
     stats["seconds_features"] = time.perf_counter() - t0 - stats["seconds_views"]
@@ -416,15 +414,15 @@ def train_localizer(frames: list, up: np.ndarray, config: LocalizerConfig) -> Lo
     head.bf16 = False  # predicts in float32
     head = head.to(memory_format=torch.contiguous_format)
     loc = Localizer(config, head.eval(), centre, scale, size, 1.0, stats)
-    if len(held):
+    if len(held[0]):  # renders never trained on, unaugmented
         K = scale_intrinsics(frames[0][3], (frames[0][0].shape[1], frames[0][0].shape[0]), size)
-        loc.inflation = _calibrate(loc, images[held], poses[held], K)
+        loc.inflation = _calibrate(loc, held[0], held[1], K)
         if config.model == "coordinates":
-            loc.inflation_depth = _calibrate(loc, images[held], poses[held], K, coords[held])
+            loc.inflation_depth = _calibrate(loc, held[0], held[1], K, held[2])
     stats |= {"seconds_total": time.perf_counter() - t0, "inflation": loc.inflation,
               "inflation_depth": loc.inflation_depth}
     log.info("localizer (%s): %d frames + %d renders, trained in %.0f s", config.model, stats["frames"],
-             stats["renders"] - config.calibration_renders, stats["seconds_total"])
+             stats["renders"], stats["seconds_total"])
     return loc
 
 

@@ -185,10 +185,13 @@ def cell_centres(size: tuple[int, int]) -> np.ndarray:
     return (np.stack([u, v], -1) * CELL + CELL // 2).astype(np.float64)  # where training reads its target
 
 
-def training_views(frames: list, up: np.ndarray, config) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
+def training_views(frames: list, up: np.ndarray, config,
+                   held: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict, tuple]:
     """(images (N, h, w, 3) uint8 at the localizer's size, T_world_cam (N, 4, 4), cell coordinates
-    (N, h/8, w/8, 3) float32 with NaN where unknown, stats): the frames, then renders of their fused
-    scan from sampled cameras, every view ``copies`` times augmented."""
+    (N, h/8, w/8, 3) float32 with NaN where unknown, stats, held views): the frames, then renders of
+    their fused scan from sampled cameras, every view ``copies`` times augmented; the last ``held``
+    renders (at most half of them) are kept apart and not augmented (images, poses, coordinates:
+    calibration views, seen through the camera's own intrinsics, which a crop would change)."""
     rng = np.random.default_rng(config.seed)
     rgb0, _, _, K_rgb, _ = frames[0]
     size = dense_size(rgb0.shape[1], rgb0.shape[0], config.width)
@@ -217,6 +220,8 @@ def training_views(frames: list, up: np.ndarray, config) -> tuple[np.ndarray, np
             views.append((rgb, T, scene_coordinates(T, rays, depth)))
             bar.advance(task)
     n_renders = len(views) - len(frames)
+    held = min(held, n_renders // 2)
+    views, apart = views[:len(views) - held], views[len(views) - held:]
     c = CELL // 2
     images, poses, coords = [], [], []
     for _ in range(config.copies):
@@ -225,6 +230,8 @@ def training_views(frames: list, up: np.ndarray, config) -> tuple[np.ndarray, np
             images.append(im)
             poses.append(T)
             coords.append(Xa[c::CELL, c::CELL])
-    stats = {"frames": len(frames), "renders": n_renders, "render_tries": tries, "views": len(images),
-             "seconds_fuse": t_fuse, "seconds_views": time.perf_counter() - t0}
-    return np.stack(images), np.stack(poses), np.stack(coords), stats
+    stats = {"frames": len(frames), "renders": n_renders - held, "held_renders": held, "render_tries": tries,
+             "views": len(images), "seconds_fuse": t_fuse, "seconds_views": time.perf_counter() - t0}
+    calibration = tuple(np.stack(a) if apart else np.zeros((0,)) for a in
+                        ([v[0] for v in apart], [v[1] for v in apart], [v[2][c::CELL, c::CELL] for v in apart]))
+    return np.stack(images), np.stack(poses), np.stack(coords), stats, calibration

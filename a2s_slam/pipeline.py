@@ -218,13 +218,16 @@ def place_walkthrough(walk: Track) -> dict[int, np.ndarray]:
     return {kf.key: walk.odometry.T_odom_cam[kf.index] for kf in walk.keyframes}
 
 
-def verification_hash(config: LoopConfig) -> str:
-    """Hash of the loop settings a verdict depends on: all but those that choose pairs or place videos
-    (so a new setting counts unless it is listed here)."""
+def verification_hash(config: RegisterConfig) -> str:
+    """Hash of the settings a verdict depends on: the loop settings but those that choose pairs or
+    place videos (so a new setting counts unless it is listed here), and how the ICP clouds are cut
+    from depth (``frame_points``). The features have their own hash in the cache's name."""
     choosing = {"proposer_stride", "retrieval_top_k", "retrieval_top_k_same_video", "min_similarity",
                 "proximity_radius", "proximity_angle_deg", "proximity_top_k", "min_frame_gap",
                 "placement_tolerance_m", "placement_tolerance_deg", "min_placement_support"}
-    return hashlib.sha256(json.dumps(config.model_dump(exclude=choosing), sort_keys=True).encode()).hexdigest()[:16]
+    keys = {"loops": config.loops.model_dump(exclude=choosing),
+            "clouds": config.odometry.model_dump(include={"target_points", "min_range", "max_range"})}
+    return hashlib.sha256(json.dumps(keys, sort_keys=True).encode()).hexdigest()[:16]
 
 
 def _pair_tag(by_key, a: int, b: int) -> str:
@@ -238,7 +241,7 @@ def verify_pairs(ws: Workspace, pairs, by_key, config: RegisterConfig, T_world: 
     """Verify each candidate pair, reusing earlier sessions' verdicts for the same frames and config. A
     pair with a keyframe the localizer placed (``seeded``) gets the relative pose of ``T_world`` as the
     ICP start for when its features fail (its verdict is cached under that start)."""
-    rel = f"registration/cache/verified-{verification_hash(config.loops)}-{config_hash(config.features)}.json"
+    rel = f"registration/cache/verified-{verification_hash(config)}-{config_hash(config.features)}.json"
     cache = json.loads((ws.path / rel).read_text()) if (ws.path / rel).is_file() else {}
     out, saved = [], time.monotonic()
     with progress() as bar:
@@ -276,7 +279,7 @@ def featuremetric_edges(ws: Workspace, checks: list[Verification], by_key,
     fm = config.featuremetric
     if not fm.enabled:
         return {}
-    rel = (f"registration/cache/featuremetric-{fm.refinement_hash()}-{verification_hash(config.loops)}-"
+    rel = (f"registration/cache/featuremetric-{fm.refinement_hash()}-{verification_hash(config)}-"
            f"{config_hash(config.features)}.json")
     cache = json.loads((ws.path / rel).read_text()) if (ws.path / rel).is_file() else {}
     out = {}
@@ -329,6 +332,8 @@ def initial_placement(tracks: list[Track], checks: list[Verification], config: L
                         hyps.append((i, T_world[src] @ T_src_dst
                                      @ np.linalg.inv(t.odometry.T_odom_cam[dst % KEY_STRIDE])))
             if not hyps:
+                if any(t in (track_of[checks[i].a], track_of[checks[i].b]) for i in links):
+                    notes[t.name] = "its verified loops are only with videos that could not be placed"
                 continue
             agree = _agreeing(t, [H for _, H in hyps], config)
             if len(agree) < config.min_placement_support:

@@ -40,7 +40,8 @@ def walkthrough_frames(walk, config: LocalizerConfig) -> list[tuple]:
 
 def up_direction(walk) -> np.ndarray:
     """The walkthrough's up (against gravity) in its odometry frame: the floor's normal, or the cameras'
-    mean up direction when no floor is found."""
+    mean up direction when no floor is found. Default floor settings whatever ``floor`` in the
+    register config says: this only orients the localizer's sampled cameras."""
     points = np.concatenate([transform(walk.odometry.T_odom_cam[kf.index], kf.points[::4]) for kf in walk.keyframes])
     floor = estimate_floor(points, walk.odometry.T_odom_cam[walk.odometry.keyframes], FloorConfig())
     return floor.T_scene_world[2, :3]

@@ -91,12 +91,12 @@ def main() -> None:
                "edges": report["edges"] | {"verification_failures": None}, "localizer": report.get("localizer"),
                "seconds": seconds, "timings_s": report["timings_s"]}
         out["variants"][name] = row
-        print(f"{name}: rotation {row['mean_rotation_deg']:.2f} deg, "
-              f"translation {100 * row['mean_translation_m']:.1f} cm, "
-              f"ATE {100 * row['ate_rmse_m']:.1f} cm, {row['registered']}/{row['videos']} registered, {seconds:.0f} s",
-              flush=True)
         path = ROOT / "bench" / "results" / f"ablation_{args.dataset}{'-' + args.tag if args.tag else ''}.json"
         path.write_text(json.dumps(out, indent=1))  # after every variant: an interrupted run keeps what it has
+        placed_errors = (f"rotation {row['mean_rotation_deg']:.2f} deg, translation "
+                         f"{100 * row['mean_translation_m']:.1f} cm" if placed else "no other video placed")
+        print(f"{name}: {placed_errors}, ATE {100 * row['ate_rmse_m']:.1f} cm, "
+              f"{row['registered']}/{row['videos']} registered, {seconds:.0f} s", flush=True)
     print("wrote", path)
 
 

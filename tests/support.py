@@ -57,3 +57,15 @@ def odometry_chain(graph, T_start: np.ndarray, steps: list[np.ndarray], informat
             T = T @ steps[k]
     for k, step in enumerate(steps):
         graph.add_edge(Edge(k, k + 1, step, information, kind="odometry", robust=False))
+
+
+def assert_same_localizer(a, b) -> None:
+    """Two localizers hold the same trained state (weights, frame, size, calibration): a round trip
+    that lost any of it fails here even where no test frame gets a pose."""
+    import torch
+
+    sa, sb = a.head.state_dict(), b.head.state_dict()
+    assert sa.keys() == sb.keys() and all(torch.equal(sa[k], sb[k]) for k in sa)
+    assert a.config == b.config and a.size == b.size and a.channels == b.channels
+    np.testing.assert_array_equal(a.centre, b.centre)
+    assert (a.scale, a.inflation, a.inflation_depth) == (b.scale, b.inflation, b.inflation_depth)

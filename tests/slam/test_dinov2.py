@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from support import assert_same_localizer
 
 from a2s_slam.dinov2 import Block, DinoV2, default_checkpoint, load_dinov2, resolve_checkpoint
 from a2s_slam.errors import ConfigError
@@ -135,13 +136,14 @@ def test_the_localizer_and_featuremetric_run_on_dinov2_features(tmp_path):
         rgb = rng.integers(0, 255, (48, 64, 3), dtype=np.uint8)
         frames.append((rgb, T, np.full((48, 64), 2.0, np.float32), K, K))
     # a wall 2 m ahead of every camera: enough scan for a few renders
-    config = LocalizerConfig(backend="dinov2", dinov2_checkpoint=ckpt, width=64, renders=8, calibration_renders=0,
+    config = LocalizerConfig(backend="dinov2", dinov2_checkpoint=ckpt, width=64, renders=8, calibration_renders=4,
                              epochs=1, copies=1, min_coverage=0.3, tsdf_voxel=0.05, torch_threads=1)
     assert config.training_hash() != config.model_copy(update={"backend": "xfeat"}).training_hash()
     loc = train_localizer(frames, np.array([0.0, -1.0, 0.0]), config)
-    assert loc.channels == 128
+    assert loc.channels == 128 and loc.stats["held_renders"] == 4  # calibrated on them (both ways)
     again = Localizer.from_bytes(loc.to_bytes())
     assert again.channels == 128
+    assert_same_localizer(again, loc)
     rgbs, Ks = [f[0] for f in frames[:2]], [f[3] for f in frames[:2]]
     np.testing.assert_allclose(np.nan_to_num(again.predict(rgbs, Ks).T_world_cam),
                                np.nan_to_num(loc.predict(rgbs, Ks).T_world_cam), atol=1e-9)

@@ -76,9 +76,10 @@ def test_recovers_ground_truth():
     assert res.gauge_keys == []  # anchor(0) holds the gauge
 
 
-def test_false_loop_is_flagged_and_ignored():
+@pytest.mark.parametrize("loss", ["tls", "gm"])
+def test_false_loop_is_flagged_and_ignored(loss):
     clean = synthetic()[0].optimize()
-    g, _ = synthetic()
+    g, _ = synthetic(GraphConfig(loss=loss))
     wrong = pose_from_quat_trans([0.5, -0.3, 0.7, 0.4], [4.0, -7.0, 2.0])  # ~2.2 rad off, metres off
     bad = g.add_edge(Edge(8, 28, wrong, INFO, kind="loop", robust=True))
     res = g.optimize()

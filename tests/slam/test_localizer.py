@@ -8,6 +8,7 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 import pytest
+from support import assert_same_localizer
 
 from a2s_slam.capture import open_capture
 from a2s_slam.geometry import rotation_angle
@@ -23,9 +24,11 @@ from a2s_slam.localizer import (
 from a2s_slam.localizer_views import (
     ScanRenderer,
     camera_rays,
+    cell_centres,
     fuse_scan,
     look_rotation,
     scale_intrinsics,
+    training_views,
 )
 from a2s_slam.pointcloud import transform
 from a2s_slam.synth.generate import generate
@@ -124,6 +127,7 @@ def test_a_localizer_round_trips_through_bytes(tiny):
     _, _, others, localizer = tiny
     loc = localizer("coordinates")
     again = Localizer.from_bytes(loc.to_bytes())
+    assert_same_localizer(again, loc)
     rgbs, Ks = [f[0] for f in others[:5]], [f[3] for f in others[:5]]
     np.testing.assert_allclose(again.predict(rgbs, Ks).T_world_cam, loc.predict(rgbs, Ks).T_world_cam, atol=1e-9)
 
@@ -152,6 +156,27 @@ def test_scan_renders_see_the_walkthrough_depth(tiny):
     both = (rendered > 0) & (depth > 0)
     assert both.mean() > 0.8  # of 94 % with depth (96 x 72 pixels: the scan has holes at grazing angles)
     assert np.median(np.abs(rendered[both] - depth[both])) < 0.03  # about a voxel (4.7 cm here)
+
+
+def test_calibration_views_are_apart_and_seen_through_the_cameras_intrinsics(tiny):
+    """The held-out renders that calibrate σ are not trained on and not cropped: their cell
+    coordinates project back onto the cells' centres with the camera's K (a crop moves them)."""
+    walk, _, _, _ = tiny
+    images, poses, coords, stats, (h_images, h_poses, h_coords) = training_views(
+        walk, np.array([0.0, 0.0, 1.0]), TINY.model_copy(update={"renders": 40}), held=10)
+    assert len(h_images) == stats["held_renders"] == 10 and stats["renders"] == 30
+    assert not any(np.allclose(T, P) for T in h_poses for P in poses)
+    size = (images.shape[2], images.shape[1])
+    K = scale_intrinsics(walk[0][3], (walk[0][0].shape[1], walk[0][0].shape[0]), size)
+    centres = cell_centres(size)
+
+    def offsets(T, X):  # pixels between each cell's centre and where its coordinate projects
+        x = transform(np.linalg.inv(T), X.reshape(-1, 3)) @ K.T
+        ok = np.isfinite(x).all(1) & (x[:, 2] > 0)
+        return np.linalg.norm(x[ok, :2] / x[ok, 2:] - centres.reshape(-1, 2)[ok], axis=1)
+    assert max(np.median(offsets(T, X)) for T, X in zip(h_poses, h_coords)) < 0.01
+    renders = range(len(walk), len(walk) + stats["renders"])  # first copy's renders: augmented
+    assert np.median([np.median(offsets(poses[i], coords[i])) for i in renders]) > 2.0  # about 6 px here
 
 
 def test_look_rotation_is_a_right_handed_camera_with_up_at_the_top():

@@ -205,10 +205,24 @@ def test_settings_that_only_place_videos_reuse_the_verdicts(registered, tmp_path
     config = RegisterConfig(walkthrough="walk")
     config.loops.placement_tolerance_m = 0.2
     config.loops.min_placement_support = 1
-    assert pipeline.verification_hash(config.loops) == pipeline.verification_hash(RegisterConfig().loops)
+    assert pipeline.verification_hash(config) == pipeline.verification_hash(RegisterConfig())
     register(ws, config)  # every verdict from the cache
     config.loops.min_icp_fitness = 0.6  # a verification setting: a new verdict cache
-    assert pipeline.verification_hash(config.loops) != pipeline.verification_hash(RegisterConfig().loops)
+    assert pipeline.verification_hash(config) != pipeline.verification_hash(RegisterConfig())
+    clouds = RegisterConfig()
+    clouds.odometry.max_range = 3.0  # the ICP clouds change: a new verdict cache too
+    assert pipeline.verification_hash(clouds) != pipeline.verification_hash(RegisterConfig())
+
+
+def test_walkthrough_name_is_taken_as_typed(registered, capsys):
+    """--walkthrough 2026-11-02 is a video name, not a YAML date."""
+    from a2s_slam.cli import register_main
+
+    ws, _ = registered
+    with pytest.raises(SystemExit) as exit:
+        register_main(["--workspace", str(ws.path), "--walkthrough", "2026-11-02"])
+    assert exit.value.code == 2
+    assert "walkthrough '2026-11-02' is not an ingested video" in capsys.readouterr().err.replace("\n", "")
 
 
 def test_depth_consistency_prefers_the_true_poses(sevenscenes_slice, tmp_path):
