@@ -8,6 +8,7 @@ import torch
 
 from a2s_behavior.baselines import LocationPrior
 from a2s_behavior.encode import Windows
+from a2s_slam.log import progress
 
 METRICS = ("goal", "path", "orientation", "body")
 
@@ -61,9 +62,10 @@ def body_error(body_k: np.ndarray, body: np.ndarray, kind: str) -> np.ndarray:
 
 
 def sample_method(method, w: Windows, idx: np.ndarray, batches, k: int, generator: torch.Generator,
-                  control: str | None = None, batch: int = 64, **opts) -> dict:
+                  control: str | None = None, batch: int = 64, advance=None, **opts) -> dict:
     """Samples of ``method`` (a BehaviorModel or a LocationPrior) for windows ``idx``, numpy.
-    ``control``: None, "goal" (the true goal is given) or "path" (the true path is given)."""
+    ``control``: None, "goal" (the true goal is given) or "path" (the true path is given);
+    ``advance(n)``, if given, is called after every n windows (progress)."""
     out = {"goal": [], "path": [], "body": []}
     for chunk in np.array_split(idx, max(1, int(np.ceil(len(idx) / batch)))):
         b = batches(chunk)
@@ -74,6 +76,8 @@ def sample_method(method, w: Windows, idx: np.ndarray, batches, k: int, generato
             s = method.sample(b, k, generator, **fix, **opts)
         for key, parts in out.items():
             parts.append(s[key].numpy())
+        if advance is not None:
+            advance(len(chunk))
     return {key: np.concatenate(v) for key, v in out.items()}
 
 
@@ -91,15 +95,19 @@ def evaluate(method, w: Windows, batches, k: int = 16, trials: int = 12, max_win
     and std over trials."""
     idx = evaluated_windows(len(w), max_windows)
     per_trial = {m: [] for m in (*METRICS, "final")}
-    for trial in range(trials):
-        gen = torch.Generator().manual_seed(seed + 1000 * trial)
-        s = sample_method(method, w, idx, batches, k, gen, control, **opts)
-        truth_path, truth_body = w.path[idx], w.body[idx]
-        per_trial["goal"].append(goal_error(s["goal"], w.goal[idx]).mean())
-        per_trial["path"].append(path_error(s["path"], truth_path).mean())
-        per_trial["final"].append(final_error(s["path"], truth_path).mean())
-        per_trial["orientation"].append(orientation_error(s["path"], truth_path).mean())
-        per_trial["body"].append(body_error(s["body"], truth_body, w.body_kind).mean())
+    with progress() as bar:
+        task = bar.add_task(f"sampling {k} behaviours of {len(idx)} windows" + (f" ({control} given)" if control
+                                                                                 else ""), total=trials * len(idx))
+        for trial in range(trials):
+            gen = torch.Generator().manual_seed(seed + 1000 * trial)
+            s = sample_method(method, w, idx, batches, k, gen, control, advance=lambda n: bar.advance(task, n),
+                              **opts)
+            truth_path, truth_body = w.path[idx], w.body[idx]
+            per_trial["goal"].append(goal_error(s["goal"], w.goal[idx]).mean())
+            per_trial["path"].append(path_error(s["path"], truth_path).mean())
+            per_trial["final"].append(final_error(s["path"], truth_path).mean())
+            per_trial["orientation"].append(orientation_error(s["path"], truth_path).mean())
+            per_trial["body"].append(body_error(s["body"], truth_body, w.body_kind).mean())
     return {m: {"mean": float(np.mean(v)), "std": float(np.std(v))} for m, v in per_trial.items()} | {
         "windows": len(idx), "k": k, "trials": trials, "control": control}
 
