@@ -46,7 +46,7 @@ def usable_motions(cfg: BehaviorConfig, motions):
 
 
 def windows_of(cfg: BehaviorConfig, motions, stride: int | None = None) -> Windows:
-    spec = cfg.data.spec(ego=cfg.model.frame == "ego")
+    spec = cfg.spec()
     if stride is not None:
         spec = replace(spec, stride=stride)
     return make_windows(motions, spec, cfg.data.max_observers)
@@ -148,7 +148,7 @@ def eval_cmd(args):
         c = variant(cfg, name)
         model = fit(c, args.out / name, train_motions)
         w = test_windows(c, test_motions)
-        b = Batches(w, c.data.spec(ego=c.model.frame == "ego"), c.model.use_scene)
+        b = Batches(w, c.spec(), c.model.use_scene)
         row = evaluate_row(model, c, w, b, control=not args.no_control)
         results["methods"][name] = row
         args.out.mkdir(parents=True, exist_ok=True)
@@ -178,7 +178,7 @@ def sample_cmd(args):
         raise A2SError(f"{args.checkpoint}: a location prior has no config to cut a window with; "
                        "'a2s-behavior eval --methods location_prior' evaluates it")
     cfg = model.cfg
-    spec = cfg.data.spec(ego=cfg.model.frame == "ego")
+    spec = cfg.spec()
     w = window_at(load_motion(args.motion), args.frame, spec, cfg.data.max_observers)
     batch = Batches(w, spec, cfg.model.use_scene)(np.arange(1))
     T = w.T_world_ego
@@ -202,7 +202,7 @@ def demo_cmd(args):
     train_motions, test_motions = datasets.load_split(cfg.data)
     model = fit(cfg, args.out / "model", train_motions)
     m = test_motions[-1]
-    spec = cfg.data.spec(ego=cfg.model.frame == "ego")
+    spec = cfg.spec()
     samples = {}
     for t in range(spec.past - 1, len(m) - 1, max(1, round(args.every * spec.fps))):
         w = window_at(m, t, spec, cfg.data.max_observers)
@@ -235,7 +235,7 @@ def predict_cmd(args):
     if not args.checkpoint:
         model = fit(cfg, args.cache / args.scene, train_motions)
     w, keys = keyed_test_windows(cfg, test_motions)
-    b = Batches(w, cfg.data.spec(ego=cfg.model.frame == "ego"), cfg.model.use_scene)
+    b = Batches(w, cfg.spec(), cfg.model.use_scene)
     s = sample_method(model, w, np.arange(len(w)), b, args.k, torch.Generator().manual_seed(0))
     T = w.T_world_ego
     n, k, F = len(w), args.k, cfg.data.future

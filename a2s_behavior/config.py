@@ -103,6 +103,10 @@ class BehaviorConfig(StrictModel):
     train: TrainConfig = TrainConfig()
     eval: EvalConfig = EvalConfig()
 
+    def spec(self) -> WindowSpec:
+        """The windows this config's model reads: the data's, in the model's frame (ego or world)."""
+        return self.data.spec(ego=self.model.frame == "ego")
+
 
 # The methods of the evaluation table: ours, the baselines and the ablations, as config overrides.
 VARIANTS: dict[str, dict] = {

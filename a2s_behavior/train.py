@@ -100,7 +100,7 @@ def train(cfg: BehaviorConfig, windows: Windows, out_dir: str | Path, resume: bo
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "config.yaml").write_text(dump(cfg))
-    spec = cfg.data.spec(ego=cfg.model.frame == "ego")
+    spec = cfg.spec()
     if cfg.model.method == "location_prior":
         prior = LocationPrior.fit(windows, cfg.diffusion.goal_pool)
         _save(out_dir / CHECKPOINT, {"config": cfg.model_dump(mode="json"), "prior": prior.state(), "step": 0,

@@ -23,7 +23,7 @@ def record_behaviour(m: Motion, samples: dict[int, dict], out: Path, every: int 
         rec.log("scene/occupancy", rr.Boxes3D(centers=centres, half_sizes=np.full(3, m.scene.voxel / 2),
                                               colors=[150, 150, 150, 60]), static=True)
     rec.log("scene/agent/track", rr.LineStrips3D([m.root_xyz], colors=[[255, 255, 255]]), static=True)
-    for t in sorted(set(range(0, len(m), every)) | {t for t in samples if 0 <= t < len(m)}):
+    for t in sorted(set(range(0, len(m), every)) | {s for s in samples if 0 <= s < len(m)}):
         rec.set_time("time", duration=float(m.timestamps[t]))
         rec.log("scene/agent/root", rr.Points3D(m.root_xyz[t:t + 1], radii=0.06, colors=[[255, 255, 255]]))
         if m.bones is not None:

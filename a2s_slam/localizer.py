@@ -379,9 +379,9 @@ def train_localizer(frames: list, up: np.ndarray, config: LocalizerConfig) -> Lo
     t0 = time.perf_counter()
     frames = frames[::max(1, int(np.ceil(len(frames) / config.max_frames)))]
     up = np.asarray(up, float) / np.linalg.norm(up)
-    images, poses, coords, stats, held = training_views(frames, up, config.model_copy(
-        update={"renders": config.renders + config.calibration_renders}), held=config.calibration_renders)
-    train = np.arange(len(images))
+    images, poses, coords, stats, (cal_images, cal_poses, cal_coords) = training_views(
+        frames, up, config.model_copy(update={"renders": config.renders + config.calibration_renders}),
+        held=config.calibration_renders)
     feats = frozen_features(images, config)
     size = (images.shape[2], images.shape[1])
     stats["seconds_features"] = time.perf_counter() - t0 - stats["seconds_views"]
@@ -394,7 +394,7 @@ def train_localizer(frames: list, up: np.ndarray, config: LocalizerConfig) -> Lo
     step = _coordinate_step(coords, centre, scale) if config.model == "coordinates" else \
         _pose_step(poses, centre, scale, config)
     opt = torch.optim.AdamW(head.parameters(), lr=config.lr, weight_decay=config.weight_decay)
-    batches = (len(train) + config.batch_size - 1) // config.batch_size
+    batches = (len(images) + config.batch_size - 1) // config.batch_size
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=config.lr, total_steps=config.epochs * batches)
     gen = torch.Generator().manual_seed(config.seed)
     t1 = time.perf_counter()
@@ -402,7 +402,7 @@ def train_localizer(frames: list, up: np.ndarray, config: LocalizerConfig) -> Lo
         task = bar.add_task("training the localizer", total=config.epochs)
         for _ in range(config.epochs):
             head.train()
-            for idx in torch.from_numpy(train)[torch.randperm(len(train), generator=gen)].split(config.batch_size):
+            for idx in torch.randperm(len(images), generator=gen).split(config.batch_size):
                 loss = step(head, feats[idx].float().contiguous(memory_format=torch.channels_last), idx, gen)
                 opt.zero_grad()
                 loss.backward()
@@ -414,11 +414,11 @@ def train_localizer(frames: list, up: np.ndarray, config: LocalizerConfig) -> Lo
     head.bf16 = False  # predicts in float32
     head = head.to(memory_format=torch.contiguous_format)
     loc = Localizer(config, head.eval(), centre, scale, size, 1.0, stats)
-    if len(held[0]):  # renders never trained on, unaugmented
+    if len(cal_images):  # renders never trained on, unaugmented
         K = scale_intrinsics(frames[0][3], (frames[0][0].shape[1], frames[0][0].shape[0]), size)
-        loc.inflation = _calibrate(loc, held[0], held[1], K)
+        loc.inflation = _calibrate(loc, cal_images, cal_poses, K)
         if config.model == "coordinates":
-            loc.inflation_depth = _calibrate(loc, held[0], held[1], K, held[2])
+            loc.inflation_depth = _calibrate(loc, cal_images, cal_poses, K, cal_coords)
     stats |= {"seconds_total": time.perf_counter() - t0, "inflation": loc.inflation,
               "inflation_depth": loc.inflation_depth}
     log.info("localizer (%s): %d frames + %d renders, trained in %.0f s", config.model, stats["frames"],

@@ -77,7 +77,7 @@ def run_table(cfg: BehaviorConfig, methods: list[str], work: Path, control: bool
         model = fit(c, model_dir(work, name, c), train)
         t_train = time.time() - t0
         w = test_windows(c, test)
-        b = Batches(w, c.data.spec(ego=c.model.frame == "ego"), c.model.use_scene)
+        b = Batches(w, c.spec(), c.model.use_scene)
         t0 = time.time()
         row = evaluate_row(model, c, w, b, control)
         row["train_s"], row["eval_s"] = t_train, time.time() - t0
@@ -239,7 +239,7 @@ def goal_only(args, cfg):
     for seed in range(2, 2 + args.extra_worlds):
         train += synthetic.simulate_world(40, d.frames, seed=seed, days=10, fps=d.fps)[:32]
     w, wt = windows_of(cfg, train), test_windows(cfg, test)
-    spec = d.spec(ego=cfg.model.frame == "ego")
+    spec = cfg.spec()
     bt, bte = Batches(w, spec, cfg.model.use_scene), Batches(wt, spec, cfg.model.use_scene)
     torch.manual_seed(cfg.train.seed)
     model = BehaviorModel(cfg, window_stats(w, cfg, bt.channels))
