@@ -193,6 +193,7 @@ class PoseGraph:
         self._isam: gtsam.ISAM2 | None = None
         self._isam_done: set[int] = set()  # ids already handed to iSAM2
         self._isam_keys: set[int] = set()
+        self._isam_gauge: dict[int, int] = {}  # key -> iSAM2 factor index of the gauge prior pinning it
         self._isam_scale = 1.0
 
     # ---- building -------------------------------------------------------------------------------
@@ -548,13 +549,24 @@ class PoseGraph:
         graph = gtsam.NonlinearFactorGraph()
         for i in new_ids:
             graph.add(self._factor(i, robust_kernels=True, scale=self._isam_scale))
-        held = {p.key for p in self.priors.values()} | self._isam_keys
+        # One gauge prior per component that no prior holds: a component that an earlier call pinned
+        # and that new edges join to a held one (or to another pinned one) loses its pin, or the pin
+        # and the anchor would pull the joined component apart.
+        held = {p.key for p in self.priors.values()}
+        gauge, stale = [], []
+        for c in _components(self.initial, self.edges.values()):
+            pinned = sorted(c & self._isam_gauge.keys())
+            stale += pinned if c & held else pinned[1:]
+            if not c & held and not pinned:
+                gauge.append(min(c))
         sigma = gtsam.noiseModel.Isotropic.Sigma(6, self.config.anchor_sigma)
-        gauge = [min(c) for c in _components(self.initial, self.edges.values()) if not c & held]
         for k in gauge:
             graph.add(gtsam.PriorFactorPose3(k, _pose3(self.initial[k]), sigma))
         new_keys = [k for k in self.initial if k not in self._isam_keys]
-        self._isam.update(graph, self._values({k: self.initial[k] for k in new_keys}))
+        result = self._isam.update(graph, self._values({k: self.initial[k] for k in new_keys}),
+                                   [self._isam_gauge.pop(k) for k in stale])
+        added = list(result.getNewFactorsIndices())
+        self._isam_gauge.update(zip(gauge, added[len(new_ids):]))
         # Extra relinearisation steps until the estimate settles, so the result matches batch LM.
         prev = None
         for it in range(self.config.max_iterations):
@@ -579,7 +591,7 @@ class PoseGraph:
                            chi2_threshold=scale * chi2_quantile(self.config.inlier_chi2_prob),
                            components=_components(self.initial, [self.edges[i] for i in self._isam_done
                                                                  if i in self.edges and inlier.get(i, True)]),
-                           gauge_keys=gauge)
+                           gauge_keys=sorted(self._isam_gauge))
 
     # ---- reading results ------------------------------------------------------------------------
     def cost(self, poses: dict[int, np.ndarray], ids: list[int] | None = None) -> float:

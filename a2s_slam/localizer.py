@@ -103,12 +103,18 @@ class LocalizerConfig(StrictModel):
     prior_sigma_floor_deg: float = 2.0  # ... and this, however certain the localizer is
 
     def training_hash(self) -> str:
-        """What a trained localizer is cached under: every field but ``use_depth``, which only chooses
-        how a trained localizer solves for poses (both of its calibrations are made in training), and
-        ``torch_threads``, which only sets how fast it trains (and see features.backend_hash_exclude)."""
-        return config_hash(self.model_copy(update={"use_depth": True, "torch_threads": 2,
-                                                   "precision": training_precision(self)}),
+        """What a trained localizer is cached under: every field but ``NOT_TRAINED`` (each counts at
+        its default, so caches made before a key joined the list stay valid) and ``precision`` as it
+        resolves on this CPU (and see features.backend_hash_exclude)."""
+        defaults = {k: type(self).model_fields[k].default for k in NOT_TRAINED}
+        return config_hash(self.model_copy(update={**defaults, "precision": training_precision(self)}),
                            backend_hash_exclude(self.backend))
+
+
+# Keys a trained localizer does not depend on: ``use_depth`` chooses how it solves for poses (both of its
+# calibrations are made in training), ``torch_threads`` how fast it trains, the prior floors shape only
+# the priors it gives (a cached localizer takes them from the current config)
+NOT_TRAINED = ("use_depth", "torch_threads", "prior_sigma_floor_m", "prior_sigma_floor_deg")
 
 
 @dataclass

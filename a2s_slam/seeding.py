@@ -38,26 +38,27 @@ def walkthrough_frames(walk, config: LocalizerConfig) -> list[tuple]:
     return out
 
 
-def up_direction(walk) -> np.ndarray:
-    """The walkthrough's up (against gravity) in its odometry frame: the floor's normal, or the cameras'
-    mean up direction when no floor is found. Default floor settings whatever ``floor`` in the
-    register config says: this only orients the localizer's sampled cameras."""
+def up_direction(walk, floor: FloorConfig) -> np.ndarray:
+    """The walkthrough's up (against gravity) in its odometry frame: the floor's normal (found with the
+    register config's ``floor`` settings), or the cameras' mean up direction when no floor is found."""
     points = np.concatenate([transform(walk.odometry.T_odom_cam[kf.index], kf.points[::4]) for kf in walk.keyframes])
-    floor = estimate_floor(points, walk.odometry.T_odom_cam[walk.odometry.keyframes], FloorConfig())
-    return floor.T_scene_world[2, :3]
+    return estimate_floor(points, walk.odometry.T_odom_cam[walk.odometry.keyframes], floor).T_scene_world[2, :3]
 
 
 def cached_localizer(ws, walk, config) -> Localizer:
     """The localizer of the walkthrough ``walk`` (a pipeline Track), trained or read from the cache
-    (keyed by the walkthrough's checksum and the localizer and odometry configs; ``use_depth`` only
-    chooses how a trained localizer solves for poses, so it is not part of the key)."""
+    (keyed by the walkthrough's checksum and the localizer and odometry configs, and the floor config
+    where it is not the default, since the floor orients the sampled cameras; ``use_depth`` and the
+    prior floors are not part of the key: see ``LocalizerConfig.training_hash``)."""
+    floor = "" if config.floor == FloorConfig() else f"-floor{config_hash(config.floor)}"
     rel = (f"registration/cache/localizer-{walk.name}-{walk.checksum[:12]}-{config.localizer.training_hash()}-"
-           f"{config_hash(config.odometry)}.pt")
+           f"{config_hash(config.odometry)}{floor}.pt")
     if (ws.path / rel).is_file():
         loc = Localizer.from_bytes((ws.path / rel).read_bytes())
         loc.config = config.localizer
         return loc
-    loc = train_localizer(walkthrough_frames(walk, config.localizer), up_direction(walk), config.localizer)
+    loc = train_localizer(walkthrough_frames(walk, config.localizer), up_direction(walk, config.floor),
+                          config.localizer)
     ws.write_file(rel, loc.to_bytes())
     return loc
 

@@ -1,8 +1,12 @@
 """The floor step: the whole floor, not the lowest piece of a slightly bent registration."""
 
+from types import SimpleNamespace
+
 import numpy as np
 
 from a2s_slam.floor import FloorConfig, estimate_floor
+from a2s_slam.pointcloud import transform
+from a2s_slam.seeding import up_direction
 
 
 def _room(rng):
@@ -30,3 +34,20 @@ def test_floor_is_the_whole_floor_not_its_lowest_piece():
     assert floor.inlier_fraction > 0.4
     assert tilt(floor) < 0.1
     assert abs(floor.T_scene_world[2, 3]) < 0.005
+
+
+def test_the_localizers_up_follows_the_register_configs_floor():
+    """The localizer's sampled cameras are oriented by the floor found with the config's settings (it
+    used the default settings whatever the config said): with the floor off, or no plane within the
+    tilt allowed, up is the cameras' mean up (here 10 degrees from the floor's normal)."""
+    points, cams = _room(np.random.default_rng(1))
+    tilt = np.radians(10.0)
+    R = np.array([[1, 0, 0], [0, np.cos(tilt), -np.sin(tilt)], [0, np.sin(tilt), np.cos(tilt)]])
+    cams[:, :3, :3] = R @ cams[:, :3, :3]
+    cam_up = -cams[0, :3, 1]
+    walk = SimpleNamespace(odometry=SimpleNamespace(T_odom_cam=cams, keyframes=np.arange(4)),
+                           keyframes=[SimpleNamespace(index=0, points=transform(np.linalg.inv(cams[0]), points))])
+    angle = lambda a, b: np.degrees(np.arccos(np.clip(a @ b, -1, 1)))  # noqa: E731
+    assert angle(up_direction(walk, FloorConfig()), np.array([0, 0, 1.0])) < 0.2
+    for off in (FloorConfig(enabled=False), FloorConfig(max_tilt_deg=5.0)):
+        assert angle(up_direction(walk, off), cam_up) < 1e-6

@@ -192,6 +192,42 @@ def test_incremental_and_warm_start_equal_batch():
     assert trans < 1e-4 and rot < 1e-5 and warm.iterations < batch.iterations  # LM stops at 1e-5 relative
 
 
+def test_incremental_unpins_a_component_that_joins_the_anchored_one():
+    """iSAM2 pins a component that nothing holds at its initial pose; when a later session's edge joins
+    it to the anchored map, the pin goes (it stayed, and fought the anchor: the joined pose sat
+    between the two), so the result equals batch."""
+    config = GraphConfig(gnc=False, estimate_scale=False)
+    step = np.eye(4)
+    step[0, 3] = 1.0
+    info = np.eye(6) * 1e4
+    poses = {k: np.linalg.matrix_power(step, k) for k in range(3)}
+    poses |= {10: step @ step @ step, 11: np.linalg.matrix_power(step, 4)}
+    start = {**poses, 10: poses[10] @ pose_from_quat_trans([0, 0, 0, 1], [0.0, 0.5, 0.0])}  # 0.5 m off
+    start[11] = start[10] @ step
+    edges = [Edge(0, 1, step, info, "odometry", False), Edge(1, 2, step, info, "odometry", False),
+             Edge(10, 11, step, info, "odometry", False)]
+    bridge = Edge(2, 10, step, info, "loop", False)
+
+    def graph(with_bridge: bool) -> PoseGraph:
+        g = PoseGraph(config)
+        for k, T in start.items():
+            g.add_pose(k, T)
+        for e in edges + [bridge] * with_bridge:
+            g.add_edge(e)
+        g.anchor(0)
+        return g
+
+    inc = graph(False)
+    assert inc.update().gauge_keys == [10]  # the second piece, pinned where it starts
+    inc.add_edge(bridge)
+    res = inc.update()
+    assert res.gauge_keys == []
+    batch = graph(True).optimize()
+    rot, trans = max_error(res.poses, batch.poses)
+    assert trans < 1e-4 and rot < 1e-5
+    assert np.linalg.norm(res.poses[10][:3, 3] - poses[10][:3, 3]) < 1e-3  # where the bridge puts it
+
+
 def _slice(name: str, n: int) -> str:
     """The first ``n`` vertices of a real g2o graph and the edges among them."""
     path = G2O / f"{name}.g2o"

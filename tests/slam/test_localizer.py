@@ -11,6 +11,8 @@ import pytest
 from support import assert_same_localizer
 
 from a2s_slam.capture import open_capture
+from a2s_slam.config import config_hash
+from a2s_slam.features import backend_hash_exclude
 from a2s_slam.geometry import rotation_angle
 from a2s_slam.localizer import (
     Localizer,
@@ -134,7 +136,11 @@ def test_a_localizer_round_trips_through_bytes(tiny):
 
 def test_a_trained_localizer_is_cached_under_what_changes_its_training():
     base = LocalizerConfig()
-    assert base.model_copy(update={"use_depth": False, "torch_threads": 1}).training_hash() == base.training_hash()
+    assert base.model_copy(update={"use_depth": False, "torch_threads": 1, "prior_sigma_floor_m": 0.2,
+                                   "prior_sigma_floor_deg": 5.0}).training_hash() == base.training_hash()
+    # caches made before the floors left the key keep theirs (the key as it was computed then)
+    then = base.model_copy(update={"use_depth": True, "torch_threads": 2, "precision": training_precision(base)})
+    assert base.training_hash() == config_hash(then, backend_hash_exclude(base.backend))
     for change in ({"position_sigma": base.position_sigma + 0.25}, {"seed": base.seed + 1},
                    {"pnp_reprojection_px": base.pnp_reprojection_px + 2}, {"epochs": base.epochs - 1}):
         assert base.model_copy(update=change).training_hash() != base.training_hash(), change
