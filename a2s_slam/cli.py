@@ -91,9 +91,12 @@ def workspace_status(ws: Workspace) -> dict:
     errors = [{k: r[k] for k in ("id", "stage", "target", "status", "error")} for r in runs if r["error"]][-5:]
     registration = ws.path / "registration" / "videos.json"
     placed = json.loads(registration.read_text()) if registration.is_file() else {}
+    current = {n: ws.video(n).version for n in ws.videos()}
     for v in videos:
         r = placed.get(v["name"])
         v["registration"] = "not run" if r is None else r["state"] + (f": {r['reason']}" if r["reason"] else "")
+        if r is not None and r.get("version") != current.get(v["name"]):
+            v["registration"] = f"stale ({v['registration']}): re-ingested since; run a2s-register again"
     return {"workspace": str(ws.path.resolve()), "videos": videos, "stages": stages, "last_errors": errors}
 
 
@@ -119,6 +122,8 @@ def status_main(argv=None):
                   f"{v['source_fps']:.1f} -> {v['fps'] or 'all'}", str(v["device_poses"]), str(v["reference_poses"]),
                   v["registration"].split(":")[0])
     out.print(t)
+    if not status["videos"]:
+        out.print(f"  no videos yet: a2s-ingest CAPTURE --workspace {args.workspace} adds one", highlight=False)
     for v in status["videos"]:
         if ":" in v["registration"]:
             out.print(f"  {v['name']} {v['registration']}", highlight=False, soft_wrap=True)

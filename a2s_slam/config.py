@@ -91,7 +91,12 @@ def load_config(model: type[M], path: str | Path | None = None, overrides: list[
         origin[key] = f"--set {text}"
 
     def origin_of(key: str) -> str:
-        return origin.get(key, str(path) if path is not None else "config")
+        """Who set ``key``: the override that set it or a key inside it (an unknown section is reported
+        by its name alone), else the file."""
+        for k, where in origin.items():
+            if k == key or k.startswith(key + ".") or key.startswith(k + "."):
+                return where
+        return str(path) if path is not None else "config"
 
     try:
         return model.model_validate(tree)

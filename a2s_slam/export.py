@@ -71,10 +71,10 @@ def registered_videos(ws: Workspace) -> list[tuple[StoredVideo, np.ndarray, set[
         if reg.state != "registered":
             continue
         video = ws.video(reg.name)
-        if len(reg.T_world_cam) != len(video):
-            raise A2SError(f"{ws.path}/registration/poses/{reg.name}.npy: {len(reg.T_world_cam)} poses for the "
-                           f"{len(video)} stored frames of '{reg.name}' (re-ingested since it was registered?); "
-                           f"run a2s-register --workspace {ws.path} again")
+        if reg.version != video.version or len(reg.T_world_cam) != len(video):
+            raise A2SError(f"{ws.path}/registration/poses/{reg.name}.npy: '{reg.name}' was re-ingested since it was "
+                           f"registered (its poses are for {len(reg.T_world_cam)} frames of the earlier version; "
+                           f"{len(video)} are stored now); run a2s-register --workspace {ws.path} again")
         chosen.append((video, reg.T_world_cam, set(np.asarray(reg.keyframes).tolist())))
     if not chosen:
         raise A2SError(f"{ws.path}: no registered video to export (registration placed none of "
@@ -84,8 +84,12 @@ def registered_videos(ws: Workspace) -> list[tuple[StoredVideo, np.ndarray, set[
 
 def placed_frames(ws: Workspace) -> list[Placed]:
     """Every frame with a finite pose, of every registered video, in video then time order."""
-    frames = [Placed(video, k, T, k in keys) for video, poses, keys in registered_videos(ws)
+    chosen = registered_videos(ws)
+    frames = [Placed(video, k, T, k in keys) for video, poses, keys in chosen
               for k, T in enumerate(poses) if np.all(np.isfinite(T))]
+    empty = [video.name for video, poses, _ in chosen if not np.isfinite(poses).all(axis=(1, 2)).any()]
+    if empty and frames:
+        log.warning("not exported (registered, but no frame placed): " + ", ".join(empty))
     if not frames:
         raise A2SError(f"{ws.path}: the registered videos have no placed frame (every pose is NaN); "
                        f"run a2s-register --workspace {ws.path} again")
@@ -116,23 +120,34 @@ def export_g2o(ws: Workspace, out_dir: Path) -> str:
     graph, keys = graph_files(ws)
     if not graph.is_file():
         raise A2SError(f"{graph}: missing; run a2s-register --workspace {ws.path} again")
+    videos = {name: ws.video(name) for name in {v for v, _ in keys.values()}}
+    regs = load_registration(ws)
+    for name, video in videos.items():  # the registered ones were checked above; the graph holds all
+        if name in regs and regs[name].version != video.version:
+            raise A2SError(f"{ws.path}/registration/graph_keys.json: '{name}' was re-ingested since it was "
+                           f"registered, so the graph's vertices name frames it no longer has; "
+                           f"run a2s-register --workspace {ws.path} again")
     dst = out_dir / "graph.g2o"
     atomic_write(dst, graph.read_bytes())
-    n_vertices, n_edges = check_g2o(dst)
-    videos = {name: ws.video(name) for name in {v for v, _ in keys.values()}}
+    n_vertices, n_edges, n_priors = check_g2o(dst)
     key_map = {str(i): {"video": v, "frame": k, "timestamp": videos[v].frames[k].meta.timestamp,
                         "registered": v in registered} for i, (v, k) in sorted(keys.items())}
     atomic_write(out_dir / "graph_keys.json", json.dumps(key_map, indent=2).encode())
-    return f"pose graph ({n_vertices} vertices, {n_edges} edges) to {dst} and its vertex map to graph_keys.json"
+    priors = (f", {n_priors} localizer priors as EDGE_SE3_PRIOR, which gtsam.readG2o skips "
+              "(a2s_slam.graph.PoseGraph.from_g2o reads them)") if n_priors else ""
+    return (f"pose graph ({n_vertices} vertices, {n_edges} edges{priors}) to {dst} and its vertex map to "
+            "graph_keys.json")
 
 
-def check_g2o(path: Path) -> tuple[int, int]:
-    """Read ``path`` with gtsam.readG2o (3-D); it must hold every VERTEX_SE3:QUAT and EDGE_SE3:QUAT line."""
+def check_g2o(path: Path) -> tuple[int, int, int]:
+    """Read ``path`` with gtsam.readG2o (3-D); it must hold every VERTEX_SE3:QUAT and EDGE_SE3:QUAT line
+    (its reader skips EDGE_SE3_PRIOR lines: they are counted apart). Returns the three counts."""
     import gtsam
 
     lines = path.read_text().splitlines()
     n_vertices = sum(line.startswith("VERTEX_SE3:QUAT ") for line in lines)
     n_edges = sum(line.startswith("EDGE_SE3:QUAT ") for line in lines)
+    n_priors = sum(line.startswith("EDGE_SE3_PRIOR ") for line in lines)
     try:
         graph, values = gtsam.readG2o(str(path), True)
     except (ValueError, RuntimeError) as e:
@@ -140,7 +155,7 @@ def check_g2o(path: Path) -> tuple[int, int]:
     if values.size() != n_vertices or graph.size() != n_edges:
         raise A2SError(f"{path}: GTSAM read {values.size()} of {n_vertices} vertices and {graph.size()} of "
                        f"{n_edges} edges, so the graph file is damaged; run a2s-register again")
-    return n_vertices, n_edges
+    return n_vertices, n_edges, n_priors
 
 
 # --- shared by COLMAP and nerfstudio ----------------------------------------------------------
@@ -303,8 +318,9 @@ def export_nerfstudio(ws: Workspace, out_dir: Path, symlink: bool = False, strid
             frame, stem = f.video.read(f.k), f"{f.video.name}_{f.k:06d}"  # flat: see docs/export.md
             image_path, depth_path = f"images/{stem}{Path(f.stored.rgb).suffix}", f"depth/{stem}.png"
             copy_image(ws, f, out_dir / image_path, symlink)
-            atomic_write(out_dir / depth_path, depth_png_mm(frame.depth))
             w, h, fx, fy, cx, cy = pixel_camera(ws, f)
+            atomic_write(out_dir / depth_path, depth_png_mm(depth_as_image(frame.depth, frame.K_depth,
+                                                                           frame.K_rgb, (w, h))))
             entries.append({"file_path": image_path, "depth_file_path": depth_path,
                             "transform_matrix": (f.T_world_cam @ CV_FROM_GL).tolist(),  # OpenGL camera axes
                             "fl_x": fx, "fl_y": fy, "cx": cx, "cy": cy, "w": w, "h": h})
@@ -330,6 +346,26 @@ def shared_intrinsics(entries: list[dict]) -> dict:
             for e in entries:
                 del e[key]
     return shared
+
+
+def depth_as_image(depth: np.ndarray, K_depth: np.ndarray, K_rgb: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """The depth map as nerfstudio reads it, the colour image's field at the depth map's resolution
+    (nerfstudio resizes it to the image and knows only the colour intrinsics): as stored where K_depth
+    is K_rgb scaled to it, else resampled there (nearest depth pixel along each ray; the two cameras
+    share their centre, so a pixel's ray maps by K_depth K⁻¹ whatever its depth)."""
+    (dh, dw), (w, h) = depth.shape, size
+    s = np.array([dw / w, dh / h])
+    K = np.diag([*s, 1.0]) @ K_rgb
+    K[:2, 2] += 0.5 * s - 0.5  # pixel centres at integers in both
+    if np.allclose(K, K_depth, atol=1e-6, rtol=1e-6):
+        return depth
+    v, u = np.mgrid[:dh, :dw]
+    src = np.stack([u, v, np.ones_like(u)], -1) @ (K_depth @ np.linalg.inv(K)).T
+    su, sv = np.round(src[..., 0] / src[..., 2]).astype(int), np.round(src[..., 1] / src[..., 2]).astype(int)
+    inside = (su >= 0) & (su < dw) & (sv >= 0) & (sv < dh)
+    out = np.zeros_like(depth)
+    out[inside] = depth[sv[inside], su[inside]]
+    return out
 
 
 def depth_png_mm(depth: np.ndarray) -> bytes:

@@ -4,7 +4,8 @@
     -> pose graph (GNC) -> honest per-video states -> floor and gravity -> every frame's pose
 
 Odometry, features and verified pairs are cached in the workspace, keyed by the video's
-checksum and the config, so a second session only computes what its new videos need.
+version (its source checksum and ingest rate) and the config, so a second session only computes
+what its new videos need.
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ from a2s_slam.log import log, progress
 from a2s_slam.loops import Keyframe, LoopConfig, Verification, candidates, verify
 from a2s_slam.odometry import Odometry, OdometryConfig, OdometryEdge, frame_points, run_odometry
 from a2s_slam.pointcloud import transform
-from a2s_slam.registration_store import VideoRegistration, save_registration
+from a2s_slam.registration_store import VideoRegistration, load_registration, save_registration
 from a2s_slam.seeding import Seeds, cached_localizer, seed_videos
 
 KEY_STRIDE = 1_000_000  # graph key = video number * KEY_STRIDE + frame index
@@ -55,7 +56,7 @@ class Track:
 
     name: str
     number: int
-    checksum: str
+    version: str  # of the ingested video (StoredVideo.version)
     video: StoredVideo
     odometry: Odometry
     keyframes: list[Keyframe]
@@ -68,14 +69,14 @@ def register(ws: Workspace, config: RegisterConfig) -> dict:
     names = ws.videos()
     if not names:
         raise A2SError(f"{ws.path}: no ingested videos; run a2s-ingest first")
-    walkthrough = config.walkthrough or names[0]
+    walkthrough = config.walkthrough or previous_walkthrough(ws, names) or names[0]
     if walkthrough not in names:
         raise A2SError(f"walkthrough '{walkthrough}' is not an ingested video (videos: {', '.join(names)})")
     check_dense_backends(config)
     timings: dict[str, float] = {}
     with ws.writing():
         ws.mark_dead_runs()
-        inputs = hashlib.sha256("".join(ws.video_row(n, "complete")["checksum"] for n in names).encode()).hexdigest()
+        inputs = hashlib.sha256("".join(ws.video(n).version for n in names).encode()).hexdigest()
         run_id = ws.start_run("register", None, dump(config), config_hash(config), inputs)
         try:
             report = _register(ws, names, walkthrough, config, timings)
@@ -84,6 +85,18 @@ def register(ws: Workspace, config: RegisterConfig) -> dict:
             raise
         ws.finish_run(run_id, "done", summary={v: s["state"] for v, s in report["videos"].items()})
     return report
+
+
+def previous_walkthrough(ws: Workspace, names: list[str]) -> str | None:
+    """The walkthrough of the workspace's last registration, if it is still ingested: a later session
+    keeps the scene frame it defined (a re-ingest moves a video to the end of the ingest order)."""
+    try:
+        previous = [r.name for r in load_registration(ws).values() if r.walkthrough]
+    except A2SError:  # not registered yet
+        return None
+    if previous and previous[0] in names:
+        return previous[0]
+    return None
 
 
 def check_dense_backends(config: RegisterConfig) -> None:
@@ -104,16 +117,33 @@ def _timed(timings: dict, step: str):
         timings[step] = timings.get(step, 0.0) + time.perf_counter() - t
 
 
+@contextmanager
+def _kept(save, every_s: float = 60.0):
+    """Call ``save()`` at most every ``every_s`` seconds (through the ``tick`` this yields, once per
+    item) and once at the end, also when the loop stops early (an error, Ctrl-C): work done is kept."""
+    last = time.monotonic()
+
+    def tick():
+        nonlocal last
+        if time.monotonic() - last > every_s:
+            save()
+            last = time.monotonic()
+    try:
+        yield tick
+    finally:
+        save()
+
+
 def _register(ws: Workspace, names: list[str], walkthrough: str, config: RegisterConfig, timings: dict) -> dict:
     order = [walkthrough] + [n for n in names if n != walkthrough]
     tracks = []
     for number, name in enumerate(order):
         with _timed(timings, "odometry"):
-            video, checksum = ws.video(name), ws.video_row(name, "complete")["checksum"]
-            odometry = cached_odometry(ws, video, checksum, config.odometry)  # per-video odometry
+            video = ws.video(name)
+            odometry = cached_odometry(ws, video, config.odometry)  # per-video odometry
         with _timed(timings, "features"):
-            keyframes = cached_keyframes(ws, video, checksum, odometry, number, config)  # keyframe features
-        tracks.append(Track(name, number, checksum, video, odometry, keyframes))
+            keyframes = cached_keyframes(ws, video, odometry, number, config)  # keyframe features
+        tracks.append(Track(name, number, video.version, video, odometry, keyframes))
     by_key = {kf.key: (t, kf) for t in tracks for kf in t.keyframes}
     seeds = Seeds()
     if config.localizer.enabled:
@@ -153,8 +183,8 @@ def graph_in_scene_frame(graph: PoseGraph, result, T_scene_world: np.ndarray) ->
 
 
 # ---- per-video steps ------------------------------------------------------------------------------
-def _cache_name(kind: str, name: str, checksum: str, config: StrictModel) -> str:
-    return f"registration/cache/{kind}-{name}-{checksum[:12]}-{config_hash(config)}.npz"
+def _cache_name(kind: str, video: StoredVideo, config: StrictModel) -> str:
+    return f"registration/cache/{kind}-{video.name}-{video.version[:12]}-{config_hash(config)}.npz"
 
 
 def _save_npz(ws: Workspace, rel: str, **arrays) -> None:
@@ -163,10 +193,18 @@ def _save_npz(ws: Workspace, rel: str, **arrays) -> None:
     ws.write_file(rel, buf.getvalue())
 
 
-def cached_odometry(ws: Workspace, video: StoredVideo, checksum: str, config: OdometryConfig) -> Odometry:
-    rel = _cache_name("odometry", video.name, checksum, config)
-    if (ws.path / rel).is_file():
-        d = np.load(ws.path / rel)
+def _npz(path) -> dict:
+    with np.load(path) as d:
+        return dict(d)
+
+
+def _json(path):
+    return json.loads(path.read_text())
+
+
+def cached_odometry(ws: Workspace, video: StoredVideo, config: OdometryConfig) -> Odometry:
+    rel = _cache_name("odometry", video, config)
+    if (d := ws.read_cache(rel, _npz)) is not None:
         edges = [OdometryEdge(int(i), int(j), T, info, float(f))
                  for i, j, T, info, f in zip(d["ei"], d["ej"], d["eT"], d["einfo"], d["efit"])]
         return Odometry(d["T"], d["keyframes"], edges, str(d["source"]), float(d["seconds"]))
@@ -179,17 +217,24 @@ def cached_odometry(ws: Workspace, video: StoredVideo, checksum: str, config: Od
     return odo
 
 
-def cached_keyframes(ws, video, checksum, odometry: Odometry, number: int, config: RegisterConfig) -> list[Keyframe]:
-    rel = _cache_name("features", video.name, checksum, config.features)
-    cached = dict(np.load(ws.path / rel)) if (ws.path / rel).is_file() else {}
+def cached_keyframes(ws, video, odometry: Odometry, number: int, config: RegisterConfig) -> list[Keyframe]:
+    rel = _cache_name("features", video, config.features)
+    cached = ws.read_cache(rel, _npz, {})
     with_dense = config.featuremetric.enabled
-    dense_rel = f"registration/cache/dense-{video.name}-{checksum[:12]}-{cache_tag(config.featuremetric)}.npz" \
+    dense_rel = f"registration/cache/dense-{video.name}-{video.version[:12]}-{cache_tag(config.featuremetric)}.npz" \
         if with_dense else None
-    maps = dict(np.load(ws.path / dense_rel)) if with_dense and (ws.path / dense_rel).is_file() else {}
+    maps = ws.read_cache(dense_rel, _npz, {}) if with_dense else {}
     out, new, maps_added = [], {}, False
-    with progress() as bar:
+
+    def save():
+        if new:
+            _save_npz(ws, rel, **cached, **new)
+        if maps_added:
+            _save_npz(ws, dense_rel, **maps)
+    with progress() as bar, _kept(save) as tick:
         task = bar.add_task(f"features {video.name}", total=len(odometry.keyframes))
         for index in odometry.keyframes.tolist():
+            tick()
             frame = video.read(index)
             prefix = f"{index}/"
             if prefix + "keypoints" in cached:
@@ -206,10 +251,6 @@ def cached_keyframes(ws, video, checksum, odometry: Odometry, number: int, confi
             out.append(Keyframe(number * KEY_STRIDE + index, video.name, index, feats, points, frame.K_rgb,
                                 frame.K_depth, frame.depth, dense))
             bar.advance(task)
-    if new:
-        _save_npz(ws, rel, **cached, **new)
-    if maps_added:
-        _save_npz(ws, dense_rel, **maps)
     return out
 
 
@@ -231,9 +272,9 @@ def verification_hash(config: RegisterConfig) -> str:
 
 
 def _pair_tag(by_key, a: int, b: int) -> str:
-    """A pair's name in the caches: each keyframe as its video's checksum and frame index."""
+    """A pair's name in the caches: each keyframe as its video's version and frame index."""
     (ta, ka), (tb, kb) = by_key[a], by_key[b]
-    return f"{ta.checksum[:12]}:{ka.index}|{tb.checksum[:12]}:{kb.index}"
+    return f"{ta.version[:12]}:{ka.index}|{tb.version[:12]}:{kb.index}"
 
 
 def verify_pairs(ws: Workspace, pairs, by_key, config: RegisterConfig, T_world: dict | None = None,
@@ -242,14 +283,13 @@ def verify_pairs(ws: Workspace, pairs, by_key, config: RegisterConfig, T_world: 
     pair with a keyframe the localizer placed (``seeded``) gets the relative pose of ``T_world`` as the
     ICP start for when its features fail (its verdict is cached under that start)."""
     rel = f"registration/cache/verified-{verification_hash(config)}-{config_hash(config.features)}.json"
-    cache = json.loads((ws.path / rel).read_text()) if (ws.path / rel).is_file() else {}
-    out, saved = [], time.monotonic()
-    with progress() as bar:
+    cache = ws.read_cache(rel, _json, {})
+    out = []
+    # an interrupted session keeps the verdicts it reached
+    with progress() as bar, _kept(lambda: ws.write_file(rel, json.dumps(cache).encode())) as tick:
         task = bar.add_task("verifying loop candidates", total=len(pairs))
         for a, b, how in pairs:
-            if time.monotonic() - saved > 60:  # an interrupted session keeps the verdicts it reached
-                ws.write_file(rel, json.dumps(cache).encode())
-                saved = time.monotonic()
+            tick()
             ka, kb = by_key[a][1], by_key[b][1]
             tag, T_seed = _pair_tag(by_key, a, b), None
             if (a in seeded or b in seeded) and a in T_world and b in T_world:
@@ -267,7 +307,6 @@ def verify_pairs(ws: Workspace, pairs, by_key, config: RegisterConfig, T_world: 
             v.stats["candidate"] = how
             out.append(v)
             bar.advance(task)
-    ws.write_file(rel, json.dumps(cache).encode())
     return out
 
 
@@ -281,13 +320,14 @@ def featuremetric_edges(ws: Workspace, checks: list[Verification], by_key,
         return {}
     rel = (f"registration/cache/featuremetric-{fm.refinement_hash()}-{verification_hash(config)}-"
            f"{config_hash(config.features)}.json")
-    cache = json.loads((ws.path / rel).read_text()) if (ws.path / rel).is_file() else {}
+    cache = ws.read_cache(rel, _json, {})
     out = {}
-    with progress() as bar:
+    with progress() as bar, _kept(lambda: ws.write_file(rel, json.dumps(cache).encode())) as tick:
         task = bar.add_task("featuremetric refinement", total=sum(c.ok for c in checks))
         for n, c in enumerate(checks):
             if not c.ok:
                 continue
+            tick()
             ka, kb = by_key[c.a][1], by_key[c.b][1]
             tag = _pair_tag(by_key, c.a, c.b)
             if tag not in cache:
@@ -297,7 +337,6 @@ def featuremetric_edges(ws: Workspace, checks: list[Verification], by_key,
             if cache[tag]["ok"]:
                 out[n] = (np.array(cache[tag]["T"]), np.array(cache[tag]["info"]))
             bar.advance(task)
-    ws.write_file(rel, json.dumps(cache).encode())
     return out
 
 
@@ -336,6 +375,10 @@ def initial_placement(tracks: list[Track], checks: list[Verification], config: L
                     notes[t.name] = "its verified loops are only with videos that could not be placed"
                 continue
             agree = _agreeing(t, [H for _, H in hyps], config)
+            if len(hyps) < config.min_placement_support:
+                notes[t.name] = (f"only {len(hyps)} verified loop(s) with placed videos; "
+                                 f"{config.min_placement_support} that agree are needed")
+                continue
             if len(agree) < config.min_placement_support:
                 notes[t.name] = (f"its {len(hyps)} verified loops with placed videos disagree on where it is "
                                  f"(at most {len(agree)} agree; {config.min_placement_support} needed)")
@@ -447,7 +490,15 @@ def video_states(tracks, checks, placement: Placement, result, edge_ids, seeds: 
             elif t.name in placement.notes:
                 state["reason"] = placement.notes[t.name]
             else:
-                state["reason"] = f"its {ok} verified loops were rejected as outliers by the pose graph"
+                state["reason"] = (f"{len(rejected)} of its {ok} verified loops were rejected as outliers by the pose "
+                                   "graph" if rejected else "")
+                if accepted:  # in the graph, but in a piece that does not reach the walkthrough
+                    others = sorted({name for i in accepted for name in (track_of[edge_ids[i].a],
+                                                                         track_of[edge_ids[i].b]) if name != t.name})
+                    state["reason"] += (", and " if rejected else "") + (
+                        f"its {len(accepted)} accepted loops join it only to videos not connected to the "
+                        f"walkthrough ({', '.join(others)})")
+                state["reason"] = state["reason"] or f"its {ok} verified loops do not connect it to the walkthrough"
             state["confidence"] = 0.0
             if t.name in seeds.placement:
                 agree, seeded = seeds.support[t.name]
@@ -479,7 +530,7 @@ def frame_poses(tracks, poses, states, T_scene_world) -> list[VideoRegistration]
             new = {t.key(i): T_scene_world @ poses[t.key(i)] for i in kf_idx}
             T = follow_keyframes(t.odometry.T_odom_cam, [t.key(i) for i in parents], old, new)
         out.append(VideoRegistration(t.name, st["state"], st["reason"], T, t.odometry.keyframes, st["confidence"],
-                                     t.checksum))
+                                     t.version, walkthrough=t.number == 0))
     return out
 
 

@@ -6,11 +6,13 @@
     WS/registration/graph_keys.json        {"<g2o vertex id>": [video, frame index]}
     WS/registration/report.json            edges by type, accepted/rejected, per-video state and reason
     WS/registration/videos.json            {video: {"state": "registered"|"unregistered", "reason": ...,
-                                                     "confidence": float, "checksum": ...}}
+                                                     "confidence": float, "version": ...,
+                                                     "walkthrough": bool}}
 
 World frame: the scene frame (gravity-aligned, z up, floor at z = 0 once the floor is estimated).
-Every file is written atomically; ``videos.json`` is written last, so a reader that finds it finds
-the rest complete.
+The files of a session are written together (``Workspace.write_files``: every one written beside
+its old version first, then all renamed, ``videos.json`` last), so a session that fails while
+writing leaves the previous session's files as they were.
 """
 
 from __future__ import annotations
@@ -36,7 +38,8 @@ class VideoRegistration:
     T_world_cam: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, 4)))  # (N, 4, 4), NaN if unplaced
     keyframes: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     confidence: float = 0.0
-    checksum: str = ""  # of the ingested video version this registration used
+    version: str = ""  # of the ingested video this registration used (StoredVideo.version)
+    walkthrough: bool = False  # the video that defines the scene frame
 
 
 def _npy(array: np.ndarray) -> bytes:
@@ -47,16 +50,18 @@ def _npy(array: np.ndarray) -> bytes:
 
 def save_registration(ws: Workspace, videos: list[VideoRegistration], graph_g2o: str, graph_keys: dict,
                       report: dict) -> None:
-    """Write every registration output (needs the workspace's writer lock)."""
+    """Write every registration output together (needs the workspace's writer lock)."""
+    files = {}
     for v in videos:
-        ws.write_file(f"{ROOT}/poses/{v.name}.npy", _npy(np.asarray(v.T_world_cam, dtype=np.float64)))
-        ws.write_file(f"{ROOT}/keyframes/{v.name}.npy", _npy(np.asarray(v.keyframes, dtype=np.int64)))
-    ws.write_file(f"{ROOT}/graph.g2o", graph_g2o.encode())
-    ws.write_file(f"{ROOT}/graph_keys.json", json.dumps({str(k): list(v) for k, v in graph_keys.items()}).encode())
-    ws.write_file(f"{ROOT}/report.json", json.dumps(report, indent=2, default=float).encode())
+        files[f"{ROOT}/poses/{v.name}.npy"] = _npy(np.asarray(v.T_world_cam, dtype=np.float64))
+        files[f"{ROOT}/keyframes/{v.name}.npy"] = _npy(np.asarray(v.keyframes, dtype=np.int64))
+    files[f"{ROOT}/graph.g2o"] = graph_g2o.encode()
+    files[f"{ROOT}/graph_keys.json"] = json.dumps({str(k): list(v) for k, v in graph_keys.items()}).encode()
+    files[f"{ROOT}/report.json"] = json.dumps(report, indent=2, default=float).encode()
     index = {v.name: {"state": v.state, "reason": v.reason, "confidence": float(v.confidence),
-                      "checksum": v.checksum} for v in videos}
-    ws.write_file(f"{ROOT}/videos.json", json.dumps(index, indent=2).encode())
+                      "version": v.version, "walkthrough": v.walkthrough} for v in videos}
+    files[f"{ROOT}/videos.json"] = json.dumps(index, indent=2).encode()  # last
+    ws.write_files(files)
 
 
 def load_registration(ws: Workspace) -> dict[str, VideoRegistration]:
@@ -70,7 +75,7 @@ def load_registration(ws: Workspace) -> dict[str, VideoRegistration]:
         out[name] = VideoRegistration(name, v["state"], v.get("reason", ""),
                                       np.load(root / "poses" / f"{name}.npy"),
                                       np.load(root / "keyframes" / f"{name}.npy"), v.get("confidence", 0.0),
-                                      v.get("checksum", ""))
+                                      v.get("version", ""), v.get("walkthrough", False))
     return out
 
 

@@ -47,14 +47,13 @@ def up_direction(walk, floor: FloorConfig) -> np.ndarray:
 
 def cached_localizer(ws, walk, config) -> Localizer:
     """The localizer of the walkthrough ``walk`` (a pipeline Track), trained or read from the cache
-    (keyed by the walkthrough's checksum and the localizer and odometry configs, and the floor config
+    (keyed by the walkthrough's version and the localizer and odometry configs, and the floor config
     where it is not the default, since the floor orients the sampled cameras; ``use_depth`` and the
     prior floors are not part of the key: see ``LocalizerConfig.training_hash``)."""
     floor = "" if config.floor == FloorConfig() else f"-floor{config_hash(config.floor)}"
-    rel = (f"registration/cache/localizer-{walk.name}-{walk.checksum[:12]}-{config.localizer.training_hash()}-"
+    rel = (f"registration/cache/localizer-{walk.name}-{walk.version[:12]}-{config.localizer.training_hash()}-"
            f"{config_hash(config.odometry)}{floor}.pt")
-    if (ws.path / rel).is_file():
-        loc = Localizer.from_bytes((ws.path / rel).read_bytes())
+    if (loc := ws.read_cache(rel, lambda path: Localizer.from_bytes(path.read_bytes()))) is not None:
         loc.config = config.localizer
         return loc
     loc = train_localizer(walkthrough_frames(walk, config.localizer), up_direction(walk, config.floor),

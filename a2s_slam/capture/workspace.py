@@ -16,6 +16,7 @@ All paths stored in the catalog are relative to the workspace, so the folder can
 from __future__ import annotations
 
 import fcntl
+import hashlib
 import json
 import os
 import sqlite3
@@ -29,6 +30,7 @@ import numpy as np
 from a2s_slam.capture import imageio
 from a2s_slam.capture.frame import Frame, FrameMeta
 from a2s_slam.errors import A2SError, WorkspaceLockedError
+from a2s_slam.log import log
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS videos (
@@ -156,6 +158,37 @@ class Workspace:
         self._require_lock()
         atomic_write(self.path / rel, data)
 
+    def read_cache(self, rel: str, read, default=None):
+        """``read(path)`` of the cache file ``rel``, or ``default`` when it does not exist or cannot be
+        read (a truncated file from a full disk, say: it is computed again, with a warning)."""
+        path = self.path / rel
+        if not path.is_file():
+            return default
+        try:
+            return read(path)
+        except Exception as e:  # an unreadable cache is only a miss
+            log.warning(f"{path}: unreadable cache ({type(e).__name__}: {e}); computing it again")
+            return default
+
+    def write_files(self, files: dict[str, bytes]) -> None:
+        """Write several files as one set, in their order: each is written beside its old version
+        first, and only when all are written are they renamed over the old ones (a failure while
+        writing, a full disk, leaves every old file as it was)."""
+        self._require_lock()
+        tmp = {}
+        try:
+            for rel, data in files.items():
+                path = self.path / rel
+                path.parent.mkdir(parents=True, exist_ok=True)
+                tmp[path] = path.with_name(f".{path.name}.tmp{os.getpid()}")
+                tmp[path].write_bytes(data)
+        except BaseException:
+            for t in tmp.values():
+                t.unlink(missing_ok=True)
+            raise
+        for path, t in tmp.items():
+            os.replace(t, path)
+
     # --- runs ----------------------------------------------------------------------------
     def start_run(self, stage: str, target: str | None, config_yaml: str, config_hash: str,
                   input_checksum: str | None) -> int:
@@ -223,6 +256,13 @@ class StoredVideo:
 
     def __len__(self) -> int:
         return len(self.frames)
+
+    @property
+    def version(self) -> str:
+        """What the stored frames are: the source's checksum and the ingest settings that change them
+        (the rate). Caches and registrations are keyed by it: a video re-ingested at another rate, or
+        from a changed source, is another version."""
+        return hashlib.sha256(f"{self.row['checksum']}:{self.row['config_hash']}".encode()).hexdigest()
 
     @property
     def timestamps(self) -> np.ndarray:

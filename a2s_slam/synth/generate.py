@@ -48,7 +48,9 @@ def intrinsics(preset: Preset) -> tuple[np.ndarray, np.ndarray]:
     f = (w / 2) / np.tan(np.radians(preset.hfov_deg) / 2)
     K = np.array([[f, 0.0, (w - 1) / 2 + 0.006 * w], [0.0, f, (h - 1) / 2 - 0.004 * h], [0.0, 0.0, 1.0]])
     s = preset.depth_stride
-    return K, np.diag([1.0 / s, 1.0 / s, 1.0]) @ K
+    K_depth = np.diag([1.0 / s, 1.0 / s, 1.0]) @ K  # the same field, as a phone's depth map spans its image:
+    K_depth[:2, 2] += 0.5 / s - 0.5  # pixel centres at integers in both, so a centre c maps to (c + 0.5) / s - 0.5
+    return K, K_depth
 
 
 def plan_videos(preset: Preset) -> list[VideoPlan]:
@@ -85,7 +87,7 @@ def write_video(v: VideoPlan, layout, body, preset: Preset, K_rgb, K_depth, seed
     light = home.sample_lighting(rng_for(seed, 3, v.index))
     tmp = out / f".tmp_{v.name}"
     shutil.rmtree(tmp, ignore_errors=True)
-    labels = render_frames(v, track, scene, body, preset, K_rgb, light, rng_for(seed, 4, v.index), tmp, bar)
+    labels = render_frames(v, track, scene, body, preset, K_rgb, K_depth, light, rng_for(seed, 4, v.index), tmp, bar)
     gt = ground_truth(v, track, labels, scene, body, preset, K_rgb, K_depth, light)
     np.savez_compressed(tmp / GROUND_TRUTH, **gt)
     shutil.rmtree(out / v.name, ignore_errors=True)
@@ -152,8 +154,10 @@ def simulate(v: VideoPlan, scene: Scene, body, fps: float, rng: np.random.Genera
     return {k: np.asarray(val) for k, val in track.items()}
 
 
-def render_frames(v: VideoPlan, track: dict, scene: Scene, body, preset: Preset, K_rgb, light, rng, folder: Path, bar):
-    """Render every frame, add the phone's noise and stream it to disk; returns per-pixel labels."""
+def render_frames(v: VideoPlan, track: dict, scene: Scene, body, preset: Preset, K_rgb, K_depth, light, rng,
+                  folder: Path, bar):
+    """Render every frame, add the phone's noise and stream it to disk; returns per-pixel labels (at the
+    depth map's resolution: a depth smaller than the image is rendered on its own grid, ``K_depth``)."""
     s, (dw, dh) = preset.depth_stride, preset.depth_size
     writer = Record3DWriter(folder, K_rgb, (preset.width, preset.height), (dw, dh), preset.fps, preset.jpeg_quality)
     n_home = len(scene.prims)
@@ -166,9 +170,10 @@ def render_frames(v: VideoPlan, track: dict, scene: Scene, body, preset: Preset,
         if not v.walkthrough:
             prims = prims + agent_mod.body_primitives(body, track["T_world_bones"][i])
         r = render.render(prims, K_rgb, preset.width, preset.height, track["T_world_cam"][i], light)
-        depth, conf = sensor.phone_depth(r.depth[::s, ::s], r.cos_incidence[::s, ::s], rng)
+        d = r if s == 1 else render.render(prims, K_depth, dw, dh, track["T_world_cam"][i], light)
+        depth, conf = sensor.phone_depth(d.depth, d.cos_incidence, rng)
         writer.add(sensor.sensor_rgb(r.rgb, rng), depth, conf, track["T_world_cam"][i])
-        parts[i], objects[i] = part_of[r.index[::s, ::s]], object_of[r.index[::s, ::s]]
+        parts[i], objects[i] = part_of[d.index], object_of[d.index]
         bar.advance(v.name, v.frames)
     writer.close()
     return {"part_ids": parts, "instance_ids": objects}

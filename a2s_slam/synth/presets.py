@@ -17,7 +17,8 @@ class Preset(BaseModel):
     days: int = Field(ge=1, description="days the agent videos are spread over; the walkthrough is day 0")
     width: int = Field(ge=8, description="RGB width (pixels)")
     height: int = Field(ge=8, description="RGB height (pixels)")
-    depth_stride: int = Field(1, ge=1, description="depth is the RGB grid subsampled by this (1: same size)")
+    depth_stride: int = Field(1, ge=1, description="depth at 1/N of the RGB resolution, spanning the same field "
+                              "(rendered on its own grid, as a phone's depth map; 1: the same size)")
     agent: Literal["cat", "dog", "person"] = "cat"
     fps: float = Field(10.0, gt=0, description="frame rate of the videos")
     hfov_deg: float = Field(67.6, gt=10, lt=150, description="horizontal field of view (an iPhone's, landscape)")

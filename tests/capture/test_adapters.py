@@ -23,8 +23,15 @@ def test_record3d_full_capture_metadata():
     K = np.asarray(meta["K"]).reshape(3, 3).T
     assert f.K_rgb[0, 0] == pytest.approx(717.0637, abs=1e-3) and f.K_rgb[1, 2] == pytest.approx(485.183, abs=1e-3)
     np.testing.assert_allclose(f.K_rgb, K)
-    # depth is 256 rows x 192 cols under a 960 x 720 RGB: K scaled by 192/720
-    np.testing.assert_allclose(f.K_depth[:2], K[:2] * (192 / 720))
+    # depth is 256 rows x 192 cols under a 960 x 720 RGB, spanning the same field: focal lengths scaled
+    # by 192/720, and so is each pixel centre, so the principal point is (c + 0.5) s - 0.5
+    s = 192 / 720
+    np.testing.assert_allclose(f.K_depth[[0, 1], [0, 1]], K[[0, 1], [0, 1]] * s)
+    np.testing.assert_allclose(f.K_depth[:2, 2], (K[:2, 2] + 0.5) * s - 0.5)
+    # so the two images' edges coincide: the colour image's corners (-0.5 and w - 0.5) are the depth map's
+    edges = np.array([[-0.5, -0.5, 1], [719.5, 959.5, 1]])
+    np.testing.assert_allclose((edges @ np.linalg.inv(K).T @ f.K_depth.T)[:, :2], [[-0.5, -0.5], [191.5, 255.5]],
+                               atol=1e-9)
 
 
 def test_record3d_frames_and_pose_conversion(record3d_slice):

@@ -100,6 +100,8 @@ def test_config_unknown_key_names_key_and_file(tmp_path):
     assert load_config(Outer, f, ["icp.voxel=0.02"]) == Outer(fps=5, icp=Inner(voxel=0.02))
     with pytest.raises(ConfigError, match=r"--set speed=3: unknown key 'speed'"):
         load_config(Outer, f, ["speed=3"])
+    with pytest.raises(ConfigError, match=r"--set lidar.range=3: unknown key 'lidar'"):  # not the file's fault
+        load_config(Outer, f, ["lidar.range=3"])
     with pytest.raises(ConfigError, match=r"--set fps=fast: 'fps': Input should be a valid number"):
         load_config(Outer, f, ["fps=fast"])
     with pytest.raises(ConfigError, match="expected KEY.SUB=VALUE"):

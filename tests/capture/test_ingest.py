@@ -173,3 +173,25 @@ def test_second_writer_is_refused(generic_folder, tmp_path):
     assert proc.returncode == 0
     with Workspace(ws_path).writing():  # released when the writer finished
         pass
+
+
+def test_files_written_as_a_set_keep_the_old_set_when_one_fails(tmp_path, monkeypatch):
+    """Workspace.write_files (registration's outputs): a failure while writing (a full disk) leaves
+    every old file as it was and no temporary file behind; otherwise all are replaced."""
+    ws = Workspace(tmp_path / "ws", create=True)
+    with ws.writing():
+        ws.write_files({"out/a.txt": b"old a", "out/b.txt": b"old b"})
+        real = Path.write_bytes
+
+        def full_disk(self, data):
+            if self.name.startswith(".b.txt"):
+                raise OSError(28, "No space left on device")
+            return real(self, data)
+        monkeypatch.setattr(Path, "write_bytes", full_disk)
+        with pytest.raises(OSError, match="No space"):
+            ws.write_files({"out/a.txt": b"new a", "out/b.txt": b"new b"})
+        monkeypatch.undo()
+        assert (ws.path / "out/a.txt").read_bytes() == b"old a" and (ws.path / "out/b.txt").read_bytes() == b"old b"
+        assert sorted(p.name for p in (ws.path / "out").iterdir()) == ["a.txt", "b.txt"]
+        ws.write_files({"out/a.txt": b"new a", "out/b.txt": b"new b"})
+        assert (ws.path / "out/b.txt").read_bytes() == b"new b"

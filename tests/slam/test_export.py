@@ -19,8 +19,19 @@ from support import SEVENSCENES, link_slice, need, ramp_rgb, write_png16, write_
 from a2s_slam.capture import open_capture
 from a2s_slam.capture.ingest import IngestConfig, ingest
 from a2s_slam.capture.workspace import Workspace
-from a2s_slam.export import KeyframePoints, export_colmap, export_g2o, export_main, export_nerfstudio, export_tum
+from a2s_slam.cli import workspace_status
+from a2s_slam.export import (
+    KeyframePoints,
+    check_g2o,
+    depth_as_image,
+    export_colmap,
+    export_g2o,
+    export_main,
+    export_nerfstudio,
+    export_tum,
+)
 from a2s_slam.geometry import CV_FROM_GL, pose_from_quat_trans, project_to_so3, rot_to_quat
+from a2s_slam.graph import Edge, PoseGraph
 from a2s_slam.pointcloud import points_from_depth, transform, voxel_keys
 from a2s_slam.registration_store import VideoRegistration, save_registration
 
@@ -63,7 +74,8 @@ def ws(tmp_path_factory):
     poses["kitchen"][UNPLACED] = np.nan
     poses["generic"] = np.stack([pose_from_quat_trans([0, 0, np.sin(0.1 * k), np.cos(0.1 * k)], [3 + 0.1 * k, 1, 0])
                                  for k in range(len(ws.video("generic")))])
-    regs = [VideoRegistration(v, "registered", "", poses[v], np.array(KEYFRAMES[v]), 0.9) for v in KEYFRAMES]
+    regs = [VideoRegistration(v, "registered", "", poses[v], np.array(KEYFRAMES[v]), 0.9, ws.video(v).version)
+            for v in KEYFRAMES]
     regs.append(VideoRegistration("spare", "unregistered", "no loop-closure candidates",
                                   np.full((len(ws.video("spare")), 4, 4), np.nan)))
     keys = {i: vk for i, vk in enumerate((v, k) for v in KEYFRAMES for k in KEYFRAMES[v])}
@@ -107,6 +119,18 @@ def test_g2o_is_read_back_by_gtsam(ws, tmp_path):
     v, k = keys["1"]["video"], keys["1"]["frame"]
     np.testing.assert_allclose(values.atPose3(1).matrix(), ws.poses[v][k], atol=1e-9)
     assert keys["1"]["timestamp"] == ws.video(v).timestamps[k]
+
+
+def test_g2o_check_counts_the_priors_gtsam_skips(tmp_path):
+    g = PoseGraph()
+    for k in range(3):
+        g.add_pose(k, pose_from_quat_trans([0, 0, 0, 1], [k, 0, 0]))
+    for k in range(2):
+        g.add_edge(Edge(k, k + 1, pose_from_quat_trans([0, 0, 0, 1], [1, 0, 0]), np.eye(6) * 100, "odometry", False))
+    g.add_prior(2, g.initial[2], np.eye(6) * 10)
+    g.write_g2o(tmp_path / "g.g2o")
+    assert check_g2o(tmp_path / "g.g2o") == (3, 2, 1)
+    assert len(PoseGraph.from_g2o(tmp_path / "g.g2o").priors) == 1  # what gtsam.readG2o leaves out
 
 
 def test_colmap_model_is_read_back_by_pycolmap(ws, tmp_path):
@@ -195,6 +219,28 @@ def test_cli_help_and_a_clear_error_for_an_unregistered_workspace(tmp_path, caps
     assert not (tmp_path / "out").exists()
 
 
+def test_a_video_re_ingested_since_its_registration_is_not_exported_with_its_old_poses(tmp_path, capsys):
+    """A re-ingest at another rate (or from a changed source) is another version: its old poses would be
+    applied to other frames. Export refuses, naming the file and the fix; status says stale."""
+    ws = Workspace(tmp_path / "ws", create=True)
+    generic = _generic_capture(tmp_path / "generic")
+    ingest(ws, open_capture(generic), "generic", IngestConfig(fps=10))
+    n = len(ws.video("generic"))
+    with ws.writing():
+        save_registration(ws, [VideoRegistration("generic", "registered", "", np.tile(np.eye(4), (n, 1, 1)),
+                                                 np.array([0]), 0.9, ws.video("generic").version)], "", {}, {})
+    with pytest.raises(SystemExit) as e:
+        export_main(["--workspace", str(ws.path), "--format", "tum", "--out", str(tmp_path / "before")])
+    assert e.value.code == 0 and (tmp_path / "before" / "generic.txt").is_file()
+    assert workspace_status(ws)["videos"][0]["registration"] == "registered"
+    ingest(ws, open_capture(generic), "generic", IngestConfig(fps=5))
+    with pytest.raises(SystemExit) as e:
+        export_main(["--workspace", str(ws.path), "--format", "tum", "--out", str(tmp_path / "after")])
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and "poses/generic.npy" in err and "re-ingested" in err and "a2s-register" in err
+    assert workspace_status(ws)["videos"][0]["registration"].startswith("stale")
+
+
 def test_keyframe_points_keep_the_first_point_per_voxel_however_often_they_are_compacted(monkeypatch):
     rng = np.random.default_rng(0)
     batches = [(i, rng.uniform(0, 1, (50, 3)), rng.uniform(0, 9, (50, 2)), rng.integers(0, 255, (50, 3), np.uint8))
@@ -221,3 +267,24 @@ def test_graph_files_of_an_unregistered_workspace_say_what_to_do(tmp_path):
     ws = Workspace(tmp_path / "ws", create=True)
     with pytest.raises(A2SError, match="run a2s-register"):
         graph_files(ws)
+
+
+def test_nerfstudio_depth_covers_the_colour_image_where_the_depth_camera_has_its_own_intrinsics():
+    """nerfstudio stretches a depth map over the image with the colour intrinsics only: a depth map with
+    its own (here narrower, off-centre) intrinsics is resampled so that a depth edge lands where it is."""
+    K_rgb = np.array([[30.0, 0, 15.5], [0, 30.0, 11.5], [0, 0, 1]])  # 32 x 24 colour
+    K_depth = np.array([[20.0, 0, 7.0], [0, 20.0, 5.5], [0, 0, 1]])  # 16 x 12 depth, narrower and off-centre
+    v, u = np.mgrid[:12, :16]
+    x = (u - K_depth[0, 2]) / K_depth[0, 0]  # each depth pixel's ray, x / z
+    depth = np.where(x < -0.2, 1.0, 2.0).astype(np.float32)  # a step where the rays pass x / z = -0.2
+    out = depth_as_image(depth, K_depth, K_rgb, (32, 24))
+    s = 0.5  # the colour intrinsics at the depth map's resolution: each column's ray, x / z
+    ray = (np.arange(16) - ((K_rgb[0, 2] + 0.5) * s - 0.5)) / (K_rgb[0, 0] * s)
+    seen = np.abs(ray * K_depth[0, 0] + K_depth[0, 2] - 7.5) < 8  # within the depth camera's field
+    clear = np.abs(ray + 0.2) > 1.0 / K_depth[0, 0]  # a depth pixel away from the step
+    assert np.array_equal(out[6][seen & clear], np.where(ray < -0.2, 1.0, 2.0)[seen & clear])
+    assert (out[6][~seen] == 0).all() and (~seen).any() and (seen & clear & (ray < -0.2)).any()
+    assert not np.array_equal(depth[6][seen & clear], out[6][seen & clear])  # as stored it would be off
+    scaled = np.diag([s, s, 1]) @ K_rgb
+    scaled[:2, 2] += 0.5 * s - 0.5
+    assert depth_as_image(depth, scaled, K_rgb, (32, 24)) is depth  # proportional intrinsics: as stored

@@ -3,6 +3,8 @@ lighting and furniture changes) against its exact ground truth."""
 
 from __future__ import annotations
 
+import shutil
+
 import numpy as np
 import pytest
 
@@ -49,3 +51,21 @@ def test_loops_that_disagree_with_a_placement_stay_out_of_the_graph(synthetic):
     assert g2o.count("loop-icp") == len(graph_loops)
     regs = load_registration(ws)
     assert all(np.isfinite(r.T_world_cam).all() for r in regs.values())
+
+
+def test_a_re_ingested_walkthrough_keeps_the_scene_frame_and_gets_new_caches(synthetic, tmp_path):
+    """Re-ingested at another rate, the walkthrough is another version (its cached odometry and features
+    are for other frames: reused, they crashed or misplaced it) and the last in ingest order; the next
+    session still builds the scene frame from it, and its poses are for the frames stored now."""
+    ws, _, _ = synthetic
+    shutil.copytree(ws.path, tmp_path / "ws")
+    copy = Workspace(tmp_path / "ws")
+    walk = copy.videos()[0]
+    source = copy.video_row(walk, "complete")["source"]
+    ingest(copy, open_capture(source), walk, IngestConfig(fps=5))
+    assert copy.videos()[-1] == walk  # a re-ingest moves it to the end
+    report = register(copy, RegisterConfig())
+    regs = load_registration(copy)
+    assert regs[walk].walkthrough and report["videos"][walk]["confidence"] == 1.0
+    assert len(regs[walk].T_world_cam) == len(copy.video(walk)) and regs[walk].version == copy.video(walk).version
+    assert all(r.state == "registered" for r in regs.values()), {n: r.reason for n, r in regs.items()}

@@ -80,8 +80,12 @@ class Record3DSource(CaptureSource):
         self._read_metadata()
         self._index_frames()
         self._infer_depth_size()
+        # The depth map spans the colour image's field at a lower resolution (their corners coincide):
+        # with pixel centres at integers, a centre c maps to (c + 0.5) s - 0.5 (a plain c s is off by
+        # 0.37 depth pixels at 720 -> 192)
         sx, sy = self.depth_size[0] / self.rgb_size[0], self.depth_size[1] / self.rgb_size[1]
         self.K_depth = np.diag([sx, sy, 1.0]) @ self.K_rgb
+        self.K_depth[:2, 2] += 0.5 * np.array([sx, sy]) - 0.5
 
     def _read_metadata(self):
         label = self.store.label("metadata")

@@ -1,0 +1,96 @@
+"""What a2s-register tells and keeps, on hand-made tracks: the reason it gives for a video it leaves
+unregistered (what a user acts on) and the verdicts it keeps through an interrupt."""
+
+from __future__ import annotations
+
+import json
+from types import SimpleNamespace
+
+import numpy as np
+
+from a2s_slam import pipeline
+from a2s_slam.capture.workspace import Workspace
+from a2s_slam.loops import LoopConfig, Verification
+from a2s_slam.pipeline import KEY_STRIDE, Placement, RegisterConfig, initial_placement, verify_pairs, video_states
+from a2s_slam.seeding import Seeds
+
+
+def _track(name: str, number: int, n: int = 2) -> SimpleNamespace:
+    T = np.tile(np.eye(4), (n, 1, 1))
+    T[:, 0, 3] = np.arange(n) * 0.2
+    return SimpleNamespace(name=name, number=number, odometry=SimpleNamespace(T_odom_cam=T, keyframes=np.arange(n)),
+                           keyframes=[SimpleNamespace(key=number * KEY_STRIDE + i, index=i) for i in range(n)])
+
+
+def _loop(a: int, b: int) -> Verification:
+    return Verification(a, b, True, "", np.eye(4), np.eye(6))
+
+
+def test_a_video_joined_only_to_an_unplaced_one_is_told_so_not_that_its_loops_were_rejected():
+    """B's loops with the walkthrough A are rejected by the graph, C's only loops (with B) are accepted:
+    C's loops were not rejected, they lead to a piece that does not reach the walkthrough."""
+    A, B, C = _track("A", 0), _track("B", 1), _track("C", 2)
+    k = KEY_STRIDE
+    checks = [_loop(0, k), _loop(1, k + 1), _loop(k, 2 * k), _loop(k + 1, 2 * k + 1)]
+    edge_ids = dict(zip((10, 11, 12, 13), checks))
+    result = SimpleNamespace(components=[{0, 1}, {k, k + 1, 2 * k, 2 * k + 1}],
+                             inlier={10: False, 11: False, 12: True, 13: True})
+    states = video_states([A, B, C], checks, Placement({}, set(), {}), result, edge_ids, Seeds())
+    assert states["A"]["state"] == "registered"
+    assert states["B"]["state"] == states["C"]["state"] == "unregistered"
+    assert states["B"]["reason"] == ("2 of its 4 verified loops were rejected as outliers by the pose graph, and its "
+                                     "2 accepted loops join it only to videos not connected to the walkthrough (C)")
+    assert "rejected" not in states["C"]["reason"] and "not connected to the walkthrough (B)" in states["C"]["reason"]
+    assert states["C"]["accepted_loops"] == 2 and states["C"]["rejected_loops"] == 0
+
+
+def test_one_verified_loop_is_too_few_to_place_a_video_not_a_disagreement():
+    A, B = _track("A", 0, 3), _track("B", 1, 3)
+    placement = initial_placement([A, B], [_loop(0, KEY_STRIDE)], LoopConfig(min_placement_support=2))
+    assert "B" not in {t for t in ("A", "B") if KEY_STRIDE in placement.T_world}
+    assert placement.notes["B"].startswith("only 1 verified loop(s)") and "disagree" not in placement.notes["B"]
+
+
+def test_verdicts_reached_before_an_interrupt_are_kept(tmp_path, monkeypatch):
+    """Ctrl-C during verification keeps every verdict reached (they were saved only once a minute)."""
+    calls = []
+
+    def verify(ka, kb, config, T_seed=None):
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        calls.append((ka.index, kb.index))
+        return Verification(ka.key, kb.key, False, "too few matches")
+    monkeypatch.setattr(pipeline, "verify", verify)
+    A, B = _track("A", 0, 5), _track("B", 1, 5)
+    A.version, B.version = "a" * 64, "b" * 64
+    by_key = {kf.key: (t, kf) for t in (A, B) for kf in t.keyframes}
+    pairs = [(i, KEY_STRIDE + i, "retrieval") for i in range(5)]
+    ws = Workspace(tmp_path / "ws", create=True)
+    with ws.writing():
+        try:
+            verify_pairs(ws, pairs, by_key, RegisterConfig())
+        except KeyboardInterrupt:
+            pass
+        [cache] = (ws.path / "registration" / "cache").glob("verified-*.json")
+        assert len(json.loads(cache.read_text())) == 3
+        calls.clear()  # the next session verifies only the two pairs left
+        monkeypatch.setattr(pipeline, "verify", lambda ka, kb, config, T_seed=None: (
+            calls.append((ka.index, kb.index)) or Verification(ka.key, kb.key, False, "too few matches")))
+        assert len(verify_pairs(ws, pairs, by_key, RegisterConfig())) == 5 and calls == [(3, 3), (4, 4)]
+
+
+def test_an_unreadable_cache_is_computed_again_with_a_warning(tmp_path, monkeypatch, caplog):
+    """A truncated cache file (a full disk, a killed copy) is a miss that names the file, not a traceback."""
+    monkeypatch.setattr(pipeline, "verify",
+                        lambda ka, kb, config, T_seed=None: Verification(ka.key, kb.key, False, "x"))
+    A, B = _track("A", 0, 2), _track("B", 1, 2)
+    A.version, B.version = "a" * 64, "b" * 64
+    by_key = {kf.key: (t, kf) for t in (A, B) for kf in t.keyframes}
+    ws = Workspace(tmp_path / "ws", create=True)
+    with ws.writing():
+        verify_pairs(ws, [(0, KEY_STRIDE, "retrieval")], by_key, RegisterConfig())
+        [cache] = (ws.path / "registration" / "cache").glob("verified-*.json")
+        cache.write_text(cache.read_text()[:10])
+        assert len(verify_pairs(ws, [(0, KEY_STRIDE, "retrieval")], by_key, RegisterConfig())) == 1
+    assert str(cache) in caplog.text and "unreadable cache" in caplog.text
+    assert len(json.loads(cache.read_text())) == 1  # rewritten whole
