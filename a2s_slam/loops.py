@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections import Counter
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 import open3d as o3d
@@ -43,6 +44,10 @@ class LoopConfig(StrictModel):
     max_icp_correction: float = 0.25  # m: ICP moving far from its start (PnP, or a localizer seed) means one is wrong
     point_sigma: float = 0.02
     effective_points: float = 100.0
+    # a loop's information from its ICP correspondences: point to point (Open3D's, the same in every
+    # direction) or point to plane (one residual along each normal: a direction the geometry leaves free,
+    # along a flat wall, gets none)
+    information: Literal["point", "plane"] = "point"
     # a video is placed where the largest set of its verified loops with placed videos agree it is
     placement_tolerance_m: float = 0.15  # its keyframes' centre within this of each other ...
     placement_tolerance_deg: float = 5.0  # ... and its orientation within this
@@ -188,5 +193,5 @@ def _refine_icp(a: Keyframe, b: Keyframe, T_init: np.ndarray, stats: dict, confi
     T_ab = refine_point_to_plane([a.icp_cloud(v) for v in voxels], [b.icp_cloud(v) for v in voxels], T_ab, voxels,
                                  config.icp_iterations)
     info, _ = icp_information(np.asarray(target.points), np.asarray(source.points), T_ab, config.icp_max_distance,
-                              config.point_sigma, config.effective_points)
+                              config.point_sigma, config.effective_points, config.information == "plane")
     return Verification(a.key, b.key, True, "", T_ab, info, stats)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 from kiss_icp.config import KISSConfig
@@ -48,6 +49,7 @@ class OdometryConfig(StrictModel):
     point_sigma: float = 0.02  # m, std of one ICP residual, for the edge information
     effective_points: float = 3.0  # correspondences treated as independent: low, since odometry drifts more
     # than one pair's ICP fit says (on 7-Scenes, 3 gave ATE 5.5 cm where 100 gave 10 cm)
+    information: Literal["point", "plane"] = "point"  # as LoopConfig.information, for the ICP edges
     refine_edges: bool = True  # refine each KISS-ICP keyframe-to-keyframe pose with point-to-plane ICP ...
     refine_voxels: list[float] = [0.02, 0.01]  # m: ... coarse to fine at these voxel sizes
     # the same for edges from the phone's poses (ARKit is locally far more precise than ICP): 300 against 30
@@ -136,5 +138,5 @@ def _edge(i, j, T_i, T_j, cloud_i, cloud_j, config: OdometryConfig, effective_po
     if pyramid_i is not None:
         T_ij = refine_point_to_plane(pyramid_i, pyramid_j, T_ij, config.refine_voxels)
     info, fitness = icp_information(points_i, points_j, T_ij, 3 * config.voxel_size, config.point_sigma,
-                                    effective_points)
+                                    effective_points, config.information == "plane")
     return OdometryEdge(i, j, T_ij, info, fitness)

@@ -329,7 +329,9 @@ def featuremetric_edges(ws: Workspace, checks: list[Verification], by_key,
                 continue
             tick()
             ka, kb = by_key[c.a][1], by_key[c.b][1]
-            tag = _pair_tag(by_key, c.a, c.b)
+            # under the pose it starts from: a seeded pair's ICP pose changes with its seed
+            start = hashlib.sha256(np.round(c.T_ab, 4).tobytes()).hexdigest()[:12]
+            tag = f"{_pair_tag(by_key, c.a, c.b)}|start:{start}"
             if tag not in cache:
                 r = refine(ka.dense, kb.dense, ka.depth, ka.K_rgb, kb.K_rgb, c.T_ab, fm, ka.K_depth)
                 cache[tag] = {"ok": r.converged and r.inliers >= 10, "T": r.T_ij.tolist(),

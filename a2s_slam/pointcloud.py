@@ -42,7 +42,8 @@ def o3d_cloud(points: np.ndarray, normals_radius: float | None = None) -> o3d.ge
 
 
 def icp_information(points_i: np.ndarray, points_j: np.ndarray, T_ij: np.ndarray, max_distance: float,
-                    point_sigma: float, effective_points: float | None = None) -> tuple[np.ndarray, float]:
+                    point_sigma: float, effective_points: float | None = None,
+                    plane: bool = False) -> tuple[np.ndarray, float]:
     """Information (6x6, GTSAM Pose3 order, right perturbation of ``T_ij``) of the relative pose that maps
     ``points_j`` onto ``points_i``, from Open3D's point-to-point correspondences, and the fitness.
 
@@ -52,8 +53,17 @@ def icp_information(points_i: np.ndarray, points_j: np.ndarray, T_ij: np.ndarray
     neighbouring points are far from independent and the raw sum would be wildly over-confident.
     """
     source, target = o3d_cloud(points_j), o3d_cloud(points_i)
-    info_left = o3d.pipelines.registration.get_information_matrix_from_point_clouds(source, target, max_distance, T_ij)
     fit = o3d.pipelines.registration.evaluate_registration(source, target, max_distance, T_ij)
+    if plane:  # one residual per correspondence, along the target's normal (what point-to-plane ICP fits)
+        target.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * max_distance, max_nn=30))
+        c = np.asarray(fit.correspondence_set)
+        x = transform(T_ij, points_j[c[:, 0]]) if len(c) else np.zeros((0, 3))
+        n = np.asarray(target.normals)[c[:, 1]] if len(c) else np.zeros((0, 3))
+        J = np.hstack([np.cross(x, n), n])  # d(n . (exp(ξ) x - q)) / dξ, ξ = (ω, v) on the left
+        info_left = 3.0 * J.T @ J  # three times: as much information as a point-to-point residual in all
+    else:
+        info_left = o3d.pipelines.registration.get_information_matrix_from_point_clouds(source, target, max_distance,
+                                                                                        T_ij)
     if effective_points is not None and len(fit.correspondence_set):
         info_left = info_left * (effective_points / len(fit.correspondence_set))
     A = adjoint(T_ij)

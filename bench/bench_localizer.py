@@ -39,13 +39,18 @@ from a2s_slam.log import setup_logging  # noqa: E402
 DATA = ROOT.parent / "shared" / "data" / "7scenes-redkitchen"
 
 
-def frames(source, indices):
+def frames(source, indices, rgb_focal: float | None = None):
+    """(rgb, T_world_cam, depth, K_rgb, K_depth) of stored frames; ``rgb_focal`` replaces the colour
+    camera's focal length (7-Scenes ships only the depth camera's K, which the adapter gives both)."""
     out = []
     for i in indices:
         m = source.meta(i)
         T = m.reference_pose.copy()
         T[:3, :3] = project_to_so3(T[:3, :3])  # the stored rotations are slightly non-orthonormal
-        out.append((source.read_rgb(i).decode(), T, source.read_depth(i), m.K_rgb, m.K_depth))
+        K_rgb = m.K_rgb.copy()
+        if rgb_focal:
+            K_rgb[0, 0] = K_rgb[1, 1] = rgb_focal
+        out.append((source.read_rgb(i).decode(), T, source.read_depth(i), K_rgb, m.K_depth))
     return out
 
 
@@ -79,9 +84,10 @@ def baselines(train, test) -> dict:
             "oracle_nearest_training_pose": summary(*errors(nearest, test))}
 
 
-def trained(train, up, config: LocalizerConfig, split: str) -> Localizer:
+def trained(train, up, config: LocalizerConfig, split: str, rgb_focal: float | None = None) -> Localizer:
     """The localizer for ``config``, trained once and kept in bench/work (its training stats with it)."""
-    name = f"localizer-7scenes{'-val' if split == 'val' else ''}-{config.model}-{config.training_hash()}.pt"
+    name = (f"localizer-7scenes{'-val' if split == 'val' else ''}-{config.model}-{config.training_hash()}"
+            f"{f'-rgbf{rgb_focal:g}' if rgb_focal else ''}.pt")
     path = ROOT / "bench" / "work" / name
     if path.exists():
         loc = Localizer.from_bytes(path.read_bytes())
@@ -102,22 +108,25 @@ def main() -> None:
                    help="val: train on source frames 0-398, test on 400-598 "
                         "(to choose settings without the test frames)")
     p.add_argument("--pnp-px", default="", help="comma-separated PnP inlier thresholds to evaluate as well")
+    p.add_argument("--rgb-focal", type=float, default=None,
+                   help="the colour camera's focal length (px; default: the depth camera's 585, as the data ship)")
     args = p.parse_args()
     setup_logging()
     source = open_capture(DATA)
     ids = source.ids
     end, test_range = (600, "600-998, every 4th") if args.split == "test" else (400, "400-598, every 2nd")
-    train = frames(source, [i for i, n in enumerate(ids) if n < end])
+    train = frames(source, [i for i, n in enumerate(ids) if n < end], args.rgb_focal)
     test = frames(source, [i for i, n in enumerate(ids) if n >= 600][::2] if args.split == "test" else
-                  [i for i, n in enumerate(ids) if 400 <= n < 600])
+                  [i for i, n in enumerate(ids) if 400 <= n < 600], args.rgb_focal)
     up = -np.loadtxt(DATA / "gravity-direction.txt")
     out = {"split": {"train_frames": len(train), "train_source_frames": f"0-{end - 2}",
                      "test_frames": len(test), "test_source_frames": test_range},
-           "overrides": args.overrides, "machine": {"cpus": os.cpu_count(), "python": platform.python_version()},
+           "overrides": args.overrides, "rgb_focal": args.rgb_focal,
+           "machine": {"cpus": os.cpu_count(), "python": platform.python_version()},
            "baselines": baselines(train, test), "models": {}}
     for model in args.models.split(","):
         config = load_config(LocalizerConfig, None, args.overrides + [f"model={model}"])
-        loc = trained(train, up, config, args.split)
+        loc = trained(train, up, config, args.split, args.rgb_focal)
         # the coordinates model twice: from the image alone (PnP) and with the frame's depth (rigid fit)
         for name, depth in [(model, False)] + [(model + "+depth", True)] * (model == "coordinates"):
             t0 = time.perf_counter()

@@ -46,12 +46,17 @@ def cut_videos(work: Path = WORK) -> list[Path]:
 
 
 def odometry_alone(ws: Workspace) -> dict:
-    """ATE of the videos' own odometry, each started at the identity, after one rigid alignment."""
+    """ATE of the videos' own odometry, each started at the identity, after one rigid alignment, over
+    the frames ours is scored on (registered videos, frames with a pose and a reference)."""
     est, ref = [], []
     for name, reg in load_registration(ws).items():
+        if reg.state != "registered":
+            continue
         cache = sorted((ws.path / "registration" / "cache").glob(f"odometry-{name}-*.npz"))[-1]
-        est.append(np.load(cache)["T"])
-        ref.append(ws.video(name).poses("reference"))
+        r = ws.video(name).poses("reference")
+        ok = np.isfinite(reg.T_world_cam).all(axis=(1, 2)) & np.isfinite(r).all(axis=(1, 2))
+        est.append(np.load(cache)["T"][ok])
+        ref.append(r[ok])
     est, ref = np.concatenate(est), np.concatenate(ref)
     aligned = np.einsum("ij,njk->nik", align(est, ref), est)
     err = np.linalg.norm(aligned[:, :3, 3] - ref[:, :3, 3], axis=1)
@@ -59,7 +64,7 @@ def odometry_alone(ws: Workspace) -> dict:
 
 
 def evo_cross_check(ws: Workspace) -> dict | None:
-    """The same ATE computed by the `evo` package (Umeyama alignment of positions, no scale), if installed."""
+    """The ATE computed by the `evo` package (Umeyama alignment of positions, no scale, as ours), if installed."""
     try:
         from evo.core import metrics
         from evo.core.trajectory import PosePath3D

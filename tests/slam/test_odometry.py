@@ -81,6 +81,32 @@ def test_icp_information_matches_a_numeric_jacobian_in_gtsam_order():
     np.testing.assert_allclose(info, J.T @ J / 0.01**2, rtol=1e-4, atol=1e-2 * np.abs(info).max() * 1e-3)
 
 
+def test_point_to_plane_information_matches_a_numeric_jacobian_and_sees_a_corridor():
+    """The point-to-plane information is 3 JᵀJ of the residuals along the target's normals (GTSAM order,
+    right perturbation); in a corridor (floor and one wall) it has no information along the corridor,
+    where point to point claims as much as anywhere."""
+    rng = np.random.default_rng(4)
+    x, y = rng.uniform(-1, 1, (2, 3000))
+    floor = np.c_[3 * x, rng.uniform(-1, 0.7, 3000), np.zeros(3000)]  # apart from the wall: clean normals
+    wall = np.c_[3 * y, np.ones(3000), rng.uniform(0.3, 2, 3000)]
+    points_i = np.r_[floor, wall] + rng.normal(0, 1e-4, (6000, 3))
+    T_ij = gtsam.Pose3(gtsam.Rot3.RzRyRx(0.02, -0.01, 0.03), gtsam.Point3(0.1, -0.05, 0.02)).matrix()
+    points_j = (points_i - T_ij[:3, 3]) @ T_ij[:3, :3]  # the same points in j's frame
+    plane, _ = icp_information(points_i, points_j, T_ij, 0.05, 0.01, plane=True)
+    point, _ = icp_information(points_i, points_j, T_ij, 0.05, 0.01)
+    normals = np.r_[np.tile([0, 0, 1.0], (3000, 1)), np.tile([0, 1.0, 0], (3000, 1))]
+    J = np.zeros((6000, 6))
+    base = gtsam.Pose3(T_ij)
+    for k in range(6):
+        d = np.zeros(6)
+        d[k] = 1e-6
+        T = base.compose(gtsam.Pose3.Expmap(d)).matrix()
+        J[:, k] = (((points_j @ T[:3, :3].T + T[:3, 3]) - points_i) * normals).sum(1) / 1e-6
+    np.testing.assert_allclose(plane, 3 * J.T @ J / 0.01**2, rtol=1e-2, atol=1e-3 * np.abs(plane).max())
+    along = np.r_[np.zeros(3), T_ij[:3, :3].T @ [1.0, 0, 0]]  # a slide along the corridor, in j's frame
+    assert along @ plane @ along < 1e-3 * np.trace(plane[3:, 3:]) < along @ point @ along
+
+
 def test_depth_backprojection_and_overlap():
     K = np.array([[100.0, 0, 50], [0, 100.0, 40], [0, 0, 1]])
     depth = np.full((80, 100), 2.0, np.float32)

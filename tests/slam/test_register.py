@@ -114,6 +114,10 @@ def test_alignment_recovers_a_known_rigid_transform():
     A[:3, :3], A[:3, 3] = gtsam_rot([0.3, -1.0, 2.0]), [1.0, 2.0, -0.5]
     est = np.einsum("ij,njk->nik", np.linalg.inv(A), ref)
     np.testing.assert_allclose(align(est, ref), A, atol=1e-9)
+    # the rotation follows the orientations: positions on a line (which fix no rotation about it) do not matter
+    line = est.copy()
+    line[:, :3, 3] = np.linspace(0, 1, 20)[:, None] * [1.0, 0.5, 0.2]
+    np.testing.assert_allclose(align(line, np.einsum("ij,njk->nik", A, line)), A, atol=1e-9)
 
 
 def gtsam_rot(w) -> np.ndarray:

@@ -94,3 +94,27 @@ def test_an_unreadable_cache_is_computed_again_with_a_warning(tmp_path, monkeypa
         assert len(verify_pairs(ws, [(0, KEY_STRIDE, "retrieval")], by_key, RegisterConfig())) == 1
     assert str(cache) in caplog.text and "unreadable cache" in caplog.text
     assert len(json.loads(cache.read_text())) == 1  # rewritten whole
+
+
+def test_a_featuremetric_refinement_is_cached_under_the_pose_it_started_from(tmp_path, monkeypatch):
+    """A seeded pair's ICP pose changes with the localizer's seed: its refinement must not be reused."""
+    starts = []
+
+    def refine(fi, fj, depth_i, K_i, K_j, T_ij, config, K_depth_i=None):
+        starts.append(T_ij[0, 3])
+        return SimpleNamespace(converged=True, inliers=50, T_ij=T_ij, information=np.eye(6), iterations=3)
+    monkeypatch.setattr(pipeline, "refine", refine)
+    A, B = _track("A", 0, 1), _track("B", 1, 1)
+    A.version, B.version = "a" * 64, "b" * 64
+    for t in (A, B):
+        for kf in t.keyframes:
+            kf.dense = kf.depth = kf.K_rgb = kf.K_depth = None
+    by_key = {kf.key: (t, kf) for t in (A, B) for kf in t.keyframes}
+    config = RegisterConfig.model_validate({"featuremetric": {"enabled": True}})
+    ws = Workspace(tmp_path / "ws", create=True)
+    with ws.writing():
+        for x in (0.1, 0.1, 0.3):  # the same start twice (cached), then another
+            T = np.eye(4)
+            T[0, 3] = x
+            pipeline.featuremetric_edges(ws, [Verification(0, KEY_STRIDE, True, "", T, np.eye(6))], by_key, config)
+    assert starts == [0.1, 0.3]
