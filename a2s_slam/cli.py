@@ -91,7 +91,7 @@ def workspace_status(ws: Workspace) -> dict:
     errors = [{k: r[k] for k in ("id", "stage", "target", "status", "error")} for r in runs if r["error"]][-5:]
     registration = ws.path / "registration" / "videos.json"
     placed = json.loads(registration.read_text()) if registration.is_file() else {}
-    current = {n: ws.video(n).version for n in ws.videos()}
+    current = {n: ws.video_version(n) for n in ws.videos()}
     for v in videos:
         r = placed.get(v["name"])
         v["registration"] = "not run" if r is None else r["state"] + (f": {r['reason']}" if r["reason"] else "")

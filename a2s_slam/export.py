@@ -32,7 +32,7 @@ from a2s_slam.capture.frame import Frame
 from a2s_slam.capture.workspace import StoredFrame, StoredVideo, Workspace, atomic_write
 from a2s_slam.cli import run_command
 from a2s_slam.errors import A2SError
-from a2s_slam.geometry import CV_FROM_GL, project_to_so3, rot_to_quat
+from a2s_slam.geometry import CV_FROM_GL, project_to_so3, rot_to_quat, scale_intrinsics
 from a2s_slam.log import log, out, progress, setup_logging
 from a2s_slam.pointcloud import points_from_depth, transform
 from a2s_slam.registration_store import graph_files, load_registration
@@ -353,10 +353,8 @@ def depth_as_image(depth: np.ndarray, K_depth: np.ndarray, K_rgb: np.ndarray, si
     (nerfstudio resizes it to the image and knows only the colour intrinsics): as stored where K_depth
     is K_rgb scaled to it, else resampled there (nearest depth pixel along each ray; the two cameras
     share their centre, so a pixel's ray maps by K_depth K⁻¹ whatever its depth)."""
-    (dh, dw), (w, h) = depth.shape, size
-    s = np.array([dw / w, dh / h])
-    K = np.diag([*s, 1.0]) @ K_rgb
-    K[:2, 2] += 0.5 * s - 0.5  # pixel centres at integers in both
+    dh, dw = depth.shape
+    K = scale_intrinsics(K_rgb, size, (dw, dh))
     if np.allclose(K, K_depth, atol=1e-6, rtol=1e-6):
         return depth
     v, u = np.mgrid[:dh, :dw]

@@ -69,3 +69,15 @@ def adjoint(T: np.ndarray) -> np.ndarray:
     A[..., :3, :3] = A[..., 3:, 3:] = R
     A[..., 3:, :3] = t_hat @ R
     return A
+
+
+def scale_intrinsics(K: np.ndarray, size_from: tuple[int, int], size_to: tuple[int, int]) -> np.ndarray:
+    """K of an image of ``size_from`` (w, h) for the same field at ``size_to``: focal lengths scaled, and
+    with pixel centres at integers a principal point c becomes (c + 0.5) s - 0.5."""
+    sx, sy = size_to[0] / size_from[0], size_to[1] / size_from[1]
+    K = K.astype(np.float64).copy()
+    K[0, 0] *= sx
+    K[1, 1] *= sy
+    K[0, 2] = (K[0, 2] + 0.5) * sx - 0.5
+    K[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
+    return K

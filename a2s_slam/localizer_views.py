@@ -17,18 +17,9 @@ import torch.nn.functional as F
 
 from a2s_slam.errors import A2SError
 from a2s_slam.features import CELL, dense_size
+from a2s_slam.geometry import scale_intrinsics  # noqa: F401 (imported from here by the localizer and tests)
 from a2s_slam.log import progress
 from a2s_slam.pointcloud import points_from_depth, transform
-
-
-def scale_intrinsics(K: np.ndarray, size_from: tuple[int, int], size_to: tuple[int, int]) -> np.ndarray:
-    sx, sy = size_to[0] / size_from[0], size_to[1] / size_from[1]
-    K = K.astype(np.float64).copy()
-    K[0, 0] *= sx
-    K[1, 1] *= sy
-    K[0, 2] = (K[0, 2] + 0.5) * sx - 0.5
-    K[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
-    return K
 
 
 def resize(rgb: np.ndarray, size: tuple[int, int]) -> np.ndarray:

@@ -56,10 +56,13 @@ class Track:
 
     name: str
     number: int
-    version: str  # of the ingested video (StoredVideo.version)
     video: StoredVideo
     odometry: Odometry
     keyframes: list[Keyframe]
+
+    @property
+    def version(self) -> str:
+        return self.video.version
 
     def key(self, index: int) -> int:
         return self.number * KEY_STRIDE + int(index)
@@ -76,7 +79,7 @@ def register(ws: Workspace, config: RegisterConfig) -> dict:
     timings: dict[str, float] = {}
     with ws.writing():
         ws.mark_dead_runs()
-        inputs = hashlib.sha256("".join(ws.video(n).version for n in names).encode()).hexdigest()
+        inputs = hashlib.sha256("".join(ws.video_version(n) for n in names).encode()).hexdigest()
         run_id = ws.start_run("register", None, dump(config), config_hash(config), inputs)
         try:
             report = _register(ws, names, walkthrough, config, timings)
@@ -143,7 +146,7 @@ def _register(ws: Workspace, names: list[str], walkthrough: str, config: Registe
             odometry = cached_odometry(ws, video, config.odometry)  # per-video odometry
         with _timed(timings, "features"):
             keyframes = cached_keyframes(ws, video, odometry, number, config)  # keyframe features
-        tracks.append(Track(name, number, video.version, video, odometry, keyframes))
+        tracks.append(Track(name, number, video, odometry, keyframes))
     by_key = {kf.key: (t, kf) for t in tracks for kf in t.keyframes}
     seeds = Seeds()
     if config.localizer.enabled:

@@ -23,6 +23,7 @@ import sqlite3
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -68,10 +69,22 @@ CREATE TABLE IF NOT EXISTS runs (
 """
 
 
+def version_of(row: sqlite3.Row) -> str:
+    """A video's ingested version: the source's checksum and the ingest settings that change the stored
+    frames (the rate). Caches and registrations are keyed by it: a video re-ingested at another rate,
+    or from a changed source, is another version."""
+    return hashlib.sha256(f"{row['checksum']}:{row['config_hash']}".encode()).hexdigest()
+
+
+def _beside(path: Path) -> Path:
+    """The temporary file a new version of ``path`` is written to before it replaces it."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return path.with_name(f".{path.name}.tmp{os.getpid()}")
+
+
 def atomic_write(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` so that a reader (or a crash) sees the old file or the new, never half."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    tmp = _beside(path)
     with open(tmp, "wb") as f:
         f.write(data)
     os.replace(tmp, path)
@@ -179,8 +192,7 @@ class Workspace:
         try:
             for rel, data in files.items():
                 path = self.path / rel
-                path.parent.mkdir(parents=True, exist_ok=True)
-                tmp[path] = path.with_name(f".{path.name}.tmp{os.getpid()}")
+                tmp[path] = _beside(path)
                 tmp[path].write_bytes(data)
         except BaseException:
             for t in tmp.values():
@@ -225,6 +237,10 @@ class Workspace:
         rows = self.db.execute("SELECT name FROM videos WHERE status = 'complete' ORDER BY completed, id")
         return [r["name"] for r in rows]
 
+    def video_version(self, name: str) -> str:
+        """``StoredVideo.version`` of video ``name`` without reading its frames' metadata."""
+        return version_of(self.video_row(name, status="complete"))
+
     def video(self, name: str) -> StoredVideo:
         row = self.video_row(name, status="complete")
         if row is None:
@@ -257,12 +273,10 @@ class StoredVideo:
     def __len__(self) -> int:
         return len(self.frames)
 
-    @property
+    @cached_property
     def version(self) -> str:
-        """What the stored frames are: the source's checksum and the ingest settings that change them
-        (the rate). Caches and registrations are keyed by it: a video re-ingested at another rate, or
-        from a changed source, is another version."""
-        return hashlib.sha256(f"{self.row['checksum']}:{self.row['config_hash']}".encode()).hexdigest()
+        """What the stored frames are (``version_of`` its catalog row)."""
+        return version_of(self.row)
 
     @property
     def timestamps(self) -> np.ndarray:

@@ -19,7 +19,7 @@ import numpy as np
 from a2s_slam.capture import imageio
 from a2s_slam.capture.frame import CaptureSource, EncodedImage, FrameMeta
 from a2s_slam.errors import BadFrameError, CaptureError
-from a2s_slam.geometry import CV_FROM_GL, pose_from_quat_trans
+from a2s_slam.geometry import CV_FROM_GL, pose_from_quat_trans, scale_intrinsics
 
 
 class _Folder:
@@ -80,12 +80,9 @@ class Record3DSource(CaptureSource):
         self._read_metadata()
         self._index_frames()
         self._infer_depth_size()
-        # The depth map spans the colour image's field at a lower resolution (their corners coincide):
-        # with pixel centres at integers, a centre c maps to (c + 0.5) s - 0.5 (a plain c s is off by
-        # 0.37 depth pixels at 720 -> 192)
-        sx, sy = self.depth_size[0] / self.rgb_size[0], self.depth_size[1] / self.rgb_size[1]
-        self.K_depth = np.diag([sx, sy, 1.0]) @ self.K_rgb
-        self.K_depth[:2, 2] += 0.5 * np.array([sx, sy]) - 0.5
+        # The depth map spans the colour image's field at a lower resolution (their corners coincide;
+        # scaling the principal point as plain c s would be 0.37 depth pixels off at 720 -> 192)
+        self.K_depth = scale_intrinsics(self.K_rgb, self.rgb_size, self.depth_size)
 
     def _read_metadata(self):
         label = self.store.label("metadata")
