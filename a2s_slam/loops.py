@@ -19,7 +19,8 @@ import poselib
 
 from a2s_slam.config import StrictModel
 from a2s_slam.features import Features, match
-from a2s_slam.pointcloud import icp_cloud, icp_information, point_to_plane, refine_point_to_plane
+from a2s_slam.geometry import rotation_angle
+from a2s_slam.pointcloud import fit_quality, icp_cloud, icp_information, point_to_plane, refine_point_to_plane
 
 
 class LoopConfig(StrictModel):
@@ -42,6 +43,9 @@ class LoopConfig(StrictModel):
     min_icp_fitness: float = 0.5  # fraction of b's points with a match in a after ICP
     max_icp_rmse: float = 0.04  # m (demo: median 3.2 cm over the pairs that reach ICP, at the 4 cm voxel)
     max_icp_correction: float = 0.25  # m: ICP moving far from its start (PnP, or a localizer seed) means one is wrong
+    # ... or turning far from it (7-Scenes: verified loops turn at most 4.6 deg; a loop rejected by the
+    # 0.25 m gate turned 21 deg)
+    max_icp_correction_deg: float = 20.0
     point_sigma: float = 0.02
     effective_points: float = 100.0
     # a loop's information from its ICP correspondences: point to point (Open3D's, the same in every
@@ -178,20 +182,48 @@ def _refine_icp(a: Keyframe, b: Keyframe, T_init: np.ndarray, stats: dict, confi
     target, source = a.icp_cloud(config.icp_voxel), b.icp_cloud(config.icp_voxel)
     result = point_to_plane(source, target, T_init, config.icp_max_distance, config.icp_iterations)
     T_ab = np.asarray(result.transformation)
-    correction = float(np.linalg.norm((np.linalg.inv(T_init) @ T_ab)[:3, 3]))
-    stats.update(icp_fitness=float(result.fitness), icp_rmse=float(result.inlier_rmse), icp_correction=correction)
-    for bad, reason in ((result.fitness < config.min_icp_fitness, f"ICP fitness too low ({result.fitness:.2f} < "
-                         f"{config.min_icp_fitness})"),
-                        (result.inlier_rmse > config.max_icp_rmse, f"ICP rmse too high ({result.inlier_rmse:.3f} m > "
-                         f"{config.max_icp_rmse})"),
-                        (correction > config.max_icp_correction, f"ICP moved far from {stats.get('start', 'PnP')} "
-                         f"({correction:.2f} m > "
-                         f"{config.max_icp_correction})")):
-        if bad:
-            return Verification(a.key, b.key, False, reason, stats=stats)
-    voxels = config.icp_refine_voxels  # the gate passed: refine coarse to fine
-    T_ab = refine_point_to_plane([a.icp_cloud(v) for v in voxels], [b.icp_cloud(v) for v in voxels], T_ab, voxels,
-                                 config.icp_iterations)
+    correction, correction_deg = _motion(T_init, T_ab)
+    stats.update(icp_fitness=float(result.fitness), icp_rmse=float(result.inlier_rmse), icp_correction=correction,
+                 icp_correction_deg=correction_deg)
+    failed = _gates(a, b, stats, (
+        (result.fitness < config.min_icp_fitness, f"ICP fitness too low ({result.fitness:.2f} < "
+                                                  f"{config.min_icp_fitness})"),
+        (result.inlier_rmse > config.max_icp_rmse, f"ICP rmse too high ({result.inlier_rmse:.3f} m > "
+                                                   f"{config.max_icp_rmse})"),
+        (correction > config.max_icp_correction, f"ICP moved far from {stats.get('start', 'PnP')} ({correction:.2f} m "
+                                                 f"> {config.max_icp_correction})"),
+        (correction_deg > config.max_icp_correction_deg, f"ICP turned far from {stats.get('start', 'PnP')} "
+                                                         f"({correction_deg:.1f} > {config.max_icp_correction_deg} "
+                                                         "deg)")))
+    if failed:
+        return failed
+    # the gates passed: refine coarse to fine, and hold the refined pose to the same fitness and RMSE gates
+    # (at the coarse clouds and distance) so that what enters the graph is what was checked
+    voxels = config.icp_refine_voxels
+    T_fine = refine_point_to_plane([a.icp_cloud(v) for v in voxels], [b.icp_cloud(v) for v in voxels], T_ab, voxels,
+                                   config.icp_iterations)
+    shift, shift_deg = _motion(T_ab, T_fine)
+    fitness, rmse = fit_quality(source, target, T_fine, config.icp_max_distance)
+    stats.update(refine_shift=shift, refine_shift_deg=shift_deg, refined_fitness=fitness, refined_rmse=rmse)
+    failed = _gates(a, b, stats, (
+        (fitness < config.min_icp_fitness, f"the refined pose fits too little ({fitness:.2f} < "
+                                           f"{config.min_icp_fitness})"),
+        (rmse > config.max_icp_rmse, f"the refined pose fits too loosely ({rmse:.3f} m > {config.max_icp_rmse})")))
+    if failed:
+        return failed
+    T_ab = T_fine
     info, _ = icp_information(np.asarray(target.points), np.asarray(source.points), T_ab, config.icp_max_distance,
                               config.point_sigma, config.effective_points, config.information == "plane")
     return Verification(a.key, b.key, True, "", T_ab, info, stats)
+
+
+def _gates(a: Keyframe, b: Keyframe, stats: dict, checks) -> Verification | None:
+    """The failed verification of the first (failed, reason) check that failed; None when all passed."""
+    reason = next((reason for bad, reason in checks if bad), None)
+    return None if reason is None else Verification(a.key, b.key, False, reason, stats=stats)
+
+
+def _motion(T_from: np.ndarray, T_to: np.ndarray) -> tuple[float, float]:
+    """(metres, degrees) between two poses."""
+    D = np.linalg.inv(T_from) @ T_to
+    return float(np.linalg.norm(D[:3, 3])), float(np.degrees(rotation_angle(D[:3, :3])))

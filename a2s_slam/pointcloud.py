@@ -70,6 +70,13 @@ def icp_information(points_i: np.ndarray, points_j: np.ndarray, T_ij: np.ndarray
     return A.T @ info_left @ A / point_sigma**2, float(fit.fitness)
 
 
+def fit_quality(source: o3d.geometry.PointCloud, target: o3d.geometry.PointCloud, T: np.ndarray,
+                max_distance: float) -> tuple[float, float]:
+    """(fitness, inlier RMSE in m) of ``source`` under ``T`` against ``target``, as Open3D's ICP reports them."""
+    fit = o3d.pipelines.registration.evaluate_registration(source, target, max_distance, T)
+    return float(fit.fitness), float(fit.inlier_rmse)
+
+
 def icp_cloud(points: np.ndarray, voxel: float) -> o3d.geometry.PointCloud:
     """Points downsampled to ``voxel`` with normals, as point-to-plane ICP's target (or source) needs."""
     cloud = o3d_cloud(points).voxel_down_sample(voxel)

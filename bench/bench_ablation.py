@@ -10,6 +10,7 @@ error after one rigid alignment of all frames, their mean over the videos other 
 walkthrough, the ATE, and which videos stayed unregistered.
 
     python bench/bench_ablation.py --dataset 7scenes|synthetic [--variants a,b,...] [--set KEY=VALUE ...] [--reuse]
+        [--rgb-focal F]  # 7scenes: the colour camera's focal length (bench_register.py's: 525; 0: 585 for both)
         [--tag NAME]  # -> bench/results/ablation_<dataset>[-NAME].json
 """
 
@@ -36,7 +37,7 @@ from a2s_slam.log import setup_logging  # noqa: E402
 from a2s_slam.pipeline import RegisterConfig, register  # noqa: E402
 from a2s_slam.synth.generate import generate  # noqa: E402
 from a2s_slam.synth.presets import get_preset  # noqa: E402
-from bench_register import cut_videos  # noqa: E402
+from bench_register import RGB_FOCAL, cut_videos  # noqa: E402
 
 VARIANTS = {"icp-only": ["localizer.enabled=false", "featuremetric.enabled=false"],
             "without-localizer": ["localizer.enabled=false", "featuremetric.enabled=true"],
@@ -44,12 +45,12 @@ VARIANTS = {"icp-only": ["localizer.enabled=false", "featuremetric.enabled=false
             "full": ["localizer.enabled=true", "featuremetric.enabled=true"]}
 
 
-def prepare(dataset: str, work: Path) -> tuple[Workspace, list[str], Path | None]:
+def prepare(dataset: str, work: Path, rgb_focal: float | None) -> tuple[Workspace, list[str], Path | None]:
     """A fresh workspace with the dataset ingested: (workspace, walkthrough name, reference folder)."""
     shutil.rmtree(work, ignore_errors=True)
     ws = Workspace(work / "ws", create=True)
     if dataset == "7scenes":
-        folders, reference = cut_videos(work), None
+        folders, reference = cut_videos(work, rgb_focal), None
     else:
         generate(get_preset("demo"), work / "captures", seed=0)
         folders, reference = sorted(p for p in (work / "captures").iterdir() if p.is_dir()), work / "captures"
@@ -70,11 +71,16 @@ def main() -> None:
     p.add_argument("--set", action="append", default=[], dest="overrides")
     p.add_argument("--reuse", action="store_true", help="keep the workspace of an earlier run (and its caches)")
     p.add_argument("--tag", default="", help="results in ablation_<dataset>-<tag>.json")
+    p.add_argument("--rgb-focal", type=float, default=RGB_FOCAL,
+                   help=f"7scenes: the colour camera's focal length (default {RGB_FOCAL:g}; 0: the depth camera's K)")
     args = p.parse_args()
     setup_logging()
     work = ROOT / "bench" / "work" / f"ablation-{args.dataset}"
-    ws, walkthrough, reference = reuse(args.dataset, work) if args.reuse else prepare(args.dataset, work)
-    out = {"dataset": args.dataset, "overrides": args.overrides, "variants": {}}
+    if args.reuse:
+        ws, walkthrough, reference = reuse(args.dataset, work)
+    else:
+        ws, walkthrough, reference = prepare(args.dataset, work, args.rgb_focal)
+    out = {"dataset": args.dataset, "overrides": args.overrides, "rgb_focal": args.rgb_focal, "variants": {}}
     for name in args.variants.split(","):
         config = load_config(RegisterConfig, None, args.overrides + VARIANTS[name] + [f"walkthrough={walkthrough}"])
         t = time.perf_counter()

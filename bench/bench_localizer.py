@@ -13,6 +13,7 @@ scenes, not this split): PoseNet 0.44 m / 10.4°, MapNet 0.21 m / 7.8° (RedKitc
     python bench/bench_localizer.py [--models absolute,coordinates] [--set KEY=VALUE ...] [--tag NAME]
         [--pnp-px 4,6,8]  # also PnP from the image at these inlier thresholds (px), the same trained model
         [--split val]     # train on source frames 0-398, test on 400-598: for choosing settings
+        [--rgb-focal F]   # the colour camera's focal length (default 525, as bench_register.py; 0: 585)
         # -> bench/results/localizer_7scenes[-val][-NAME].json; trained models kept in bench/work
 """
 
@@ -35,6 +36,7 @@ from a2s_slam.config import load_config  # noqa: E402
 from a2s_slam.geometry import project_to_so3, rotation_angle  # noqa: E402
 from a2s_slam.localizer import Localizer, LocalizerConfig, train_localizer  # noqa: E402
 from a2s_slam.log import setup_logging  # noqa: E402
+from bench_register import RGB_FOCAL  # noqa: E402
 
 DATA = ROOT.parent / "shared" / "data" / "7scenes-redkitchen"
 
@@ -108,8 +110,9 @@ def main() -> None:
                    help="val: train on source frames 0-398, test on 400-598 "
                         "(to choose settings without the test frames)")
     p.add_argument("--pnp-px", default="", help="comma-separated PnP inlier thresholds to evaluate as well")
-    p.add_argument("--rgb-focal", type=float, default=None,
-                   help="the colour camera's focal length (px; default: the depth camera's 585, as the data ship)")
+    p.add_argument("--rgb-focal", type=float, default=RGB_FOCAL,
+                   help=f"the colour camera's focal length (px; default {RGB_FOCAL:g}, bench_register.py's; "
+                        "0: the depth camera's 585, as the data ship)")
     args = p.parse_args()
     setup_logging()
     source = open_capture(DATA)

@@ -6,12 +6,14 @@ The 500 frames (every 2nd of 0-998) are cut into 4 contiguous videos of 125 sour
 alone": each video's own odometry started at the identity (what the videos give without
 registration), evaluated the same way (one rigid alignment of all frames to the ground truth).
 
-    python bench/bench_register.py [--set KEY=VALUE ...] [--tag NAME]
+    python bench/bench_register.py [--rgb-focal F] [--set KEY=VALUE ...] [--tag NAME]
+        # --rgb-focal: the colour camera's focal length (default 525; 0: the depth camera's 585 for both)
         # writes bench/results/register_7scenes[-NAME].json
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import resource
@@ -30,10 +32,20 @@ from register_common import register_args, register_fresh, result_file  # noqa: 
 
 DATA = ROOT.parent / "shared" / "data" / "7scenes-redkitchen"
 WORK = ROOT / "bench" / "work" / "register-7scenes"  # a fresh workspace every run: nothing cached
+# the colour camera's focal length, px, written as color-intrinsics.txt beside the videos (7-Scenes ships
+# only the depth camera's 585). 525 is what DSAC*'s 7-Scenes setup gives its colour images
+# (github.com/vislearn/dsacstar, datasets/setup_7scenes.py), and it fits: the epipolar error of XFeat
+# matches under the reference poses is 2.18 px at 525 against 3.43 px at 585 (BENCHMARKS.md)
+RGB_FOCAL = 525.0
 
 
-def cut_videos(work: Path = WORK) -> list[Path]:
+def cut_videos(work: Path = WORK, rgb_focal: float | None = RGB_FOCAL) -> list[Path]:
+    """The 4 videos as folders of symlinks; with ``rgb_focal``, a ``color-intrinsics.txt`` beside them
+    gives the colour camera that focal length (the data ships only the depth camera's K)."""
     videos = []
+    if rgb_focal:
+        (work / "captures").mkdir(parents=True)
+        (work / "captures" / "color-intrinsics.txt").write_text(f"{rgb_focal:g} 0 320\n0 {rgb_focal:g} 240\n0 0 1\n")
     for v in range(4):
         d = work / "captures" / f"kitchen{v}"
         d.mkdir(parents=True)
@@ -162,10 +174,14 @@ def sfm_baseline(ws: Workspace) -> dict:
 
 
 def main():
-    config, overrides, tag = register_args("kitchen0")
-    ws, report, seconds = register_fresh(WORK, cut_videos, config)
+    p = argparse.ArgumentParser()
+    p.add_argument("--rgb-focal", type=float, default=RGB_FOCAL,
+                   help=f"the colour camera's focal length in px (default {RGB_FOCAL:g}; 0: the depth camera's K)")
+    config, overrides, tag, args = register_args("kitchen0", p)
+    ws, report, seconds = register_fresh(WORK, lambda: cut_videos(WORK, args.rgb_focal), config)
     ours = registration_errors(ws)
-    result = {"overrides": overrides, "videos": 4, "frames": report["frames"], "register_s": seconds,
+    result = {"overrides": overrides, "rgb_focal": args.rgb_focal, "videos": 4, "frames": report["frames"],
+              "register_s": seconds,
               "frames_per_second": report["frames"] / seconds, "timings_s": report["timings_s"],
               "edges": report["edges"] | {"verification_failures": None}, "ours": ours,
               "odometry_alone": odometry_alone(ws), "evo": evo_cross_check(ws), "consistency": consistency(ws),

@@ -44,7 +44,7 @@ def split() -> list[Path]:
 
 
 def main():
-    config, overrides, tag = register_args("first")
+    config, overrides, tag, _ = register_args("first")
     ws, report, seconds = register_fresh(WORK, split, config)
     regs = load_registration(ws)
     result = {"overrides": overrides, "register_s": seconds, "videos": report["videos"],

@@ -20,13 +20,15 @@ from a2s_slam.log import setup_logging  # noqa: E402
 from a2s_slam.pipeline import RegisterConfig, register  # noqa: E402
 
 
-def register_args(walkthrough: str) -> tuple[RegisterConfig, list[str], str]:
-    """The register config from `--set KEY=VALUE ...` (the walkthrough fixed), the overrides, and `--tag`."""
-    p = argparse.ArgumentParser()
+def register_args(walkthrough: str, parser: argparse.ArgumentParser | None = None):
+    """(register config from `--set KEY=VALUE ...` with the walkthrough fixed, the overrides, `--tag`, all
+    arguments); ``parser`` may bring a bench's own arguments."""
+    p = parser or argparse.ArgumentParser()
     p.add_argument("--set", action="append", default=[], dest="overrides", help="register config override")
     p.add_argument("--tag", default="", help="suffix of the result file")
     args = p.parse_args()
-    return load_config(RegisterConfig, None, args.overrides + [f"walkthrough={walkthrough}"]), args.overrides, args.tag
+    config = load_config(RegisterConfig, None, args.overrides + [f"walkthrough={walkthrough}"])
+    return config, args.overrides, args.tag, args
 
 
 def register_fresh(work: Path, make_folders: Callable[[], list[Path]],

@@ -50,6 +50,7 @@ loops:
   min_icp_fitness: 0.5
   max_icp_rmse: 0.04
   max_icp_correction: 0.25
+  max_icp_correction_deg: 20.0
   point_sigma: 0.02
   effective_points: 100.0
   placement_tolerance_m: 0.15

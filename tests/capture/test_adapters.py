@@ -12,6 +12,7 @@ import pytest
 from support import RECORD3D, need, ramp_rgb, write_png16, write_rgb
 
 from a2s_slam.capture import open_capture
+from a2s_slam.errors import CaptureError
 
 
 def test_record3d_full_capture_metadata():
@@ -90,6 +91,18 @@ def test_sevenscenes_slice(sevenscenes_slice):
     assert 0.4 < frame.depth[ok].min() and frame.depth.max() < 5.0
     np.testing.assert_allclose(frame.reference_pose, np.loadtxt(sevenscenes_slice / "frame-000010.pose.txt"))
     assert frame.device_pose is None
+    np.testing.assert_allclose(frame.K_rgb, frame.K_depth)  # no color-intrinsics.txt: the depth camera's K
+
+
+def test_sevenscenes_colour_intrinsics_in_the_parent_folder(sevenscenes_slice):
+    (sevenscenes_slice.parent / "color-intrinsics.txt").write_text("525 0 320\n0 525 240\n0 0 1\n")
+    src = open_capture(sevenscenes_slice)
+    np.testing.assert_allclose(src.meta(3).K_rgb, [[525, 0, 320], [0, 525, 240], [0, 0, 1]])
+    np.testing.assert_allclose(src.meta(3).K_depth, [[585, 0, 320], [0, 585, 240], [0, 0, 1]])
+    assert sevenscenes_slice.parent / "color-intrinsics.txt" in src.files()  # part of the source checksum
+    (sevenscenes_slice / "color-intrinsics.txt").write_text("525 0 320\n0 525 240\n1 0 1\n")
+    with pytest.raises(CaptureError, match=r"kitchen/color-intrinsics.txt: not a camera matrix"):
+        open_capture(sevenscenes_slice)
 
 
 def _tum_folder(root, rgb_times, depth_times, gt_times):
