@@ -43,8 +43,8 @@ class LoopConfig(StrictModel):
     min_icp_fitness: float = 0.5  # fraction of b's points with a match in a after ICP
     max_icp_rmse: float = 0.04  # m (demo: median 3.2 cm over the pairs that reach ICP, at the 4 cm voxel)
     max_icp_correction: float = 0.25  # m: ICP moving far from its start (PnP, or a localizer seed) means one is wrong
-    # ... or turning far from it (7-Scenes: verified loops turn at most 4.6 deg; a loop rejected by the
-    # 0.25 m gate turned 21 deg)
+    # ... or turning far from it (verified loops turn at most 3.1 deg on 7-Scenes, 12.7 on the synthetic
+    # demo; of the demo's 53 pairs the 0.25 m gate rejects, one turned more than 20)
     max_icp_correction_deg: float = 20.0
     point_sigma: float = 0.02
     effective_points: float = 100.0

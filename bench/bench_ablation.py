@@ -80,7 +80,9 @@ def main() -> None:
         ws, walkthrough, reference = reuse(args.dataset, work)
     else:
         ws, walkthrough, reference = prepare(args.dataset, work, args.rgb_focal)
-    out = {"dataset": args.dataset, "overrides": args.overrides, "rgb_focal": args.rgb_focal, "variants": {}}
+    # the colour focal length the videos were ingested with (a reused workspace keeps its own)
+    focal = float(ws.video(walkthrough).frames[0].meta.K_rgb[0, 0]) if args.dataset == "7scenes" else None
+    out = {"dataset": args.dataset, "overrides": args.overrides, "rgb_focal": focal, "variants": {}}
     for name in args.variants.split(","):
         config = load_config(RegisterConfig, None, args.overrides + VARIANTS[name] + [f"walkthrough={walkthrough}"])
         t = time.perf_counter()

@@ -52,7 +52,7 @@ def error(T_true: np.ndarray, T: np.ndarray) -> tuple[float, float]:
 
 def main() -> None:
     source = open_capture(DATA)
-    K = source.meta(0).K_rgb
+    K, K_depth = source.meta(0).K_rgb, source.meta(0).K_depth
     config = FeaturemetricConfig()
     rng = np.random.default_rng(0)
     cache: dict[int, tuple] = {}
@@ -60,7 +60,7 @@ def main() -> None:
     def frame(k):
         if k not in cache:
             rgb, depth, T = load(source, k)
-            points = points_from_depth(depth, K, 2, 0.1, 5.0)
+            points = points_from_depth(depth, K_depth, 2, 0.1, 5.0)
             cache[k] = (depth, T, dense_features(rgb, config), icp_pyramid(points, VOXELS))
         return cache[k]
 
@@ -78,7 +78,7 @@ def main() -> None:
                     xi = np.r_[w / np.linalg.norm(w) * np.radians(size_deg), v / np.linalg.norm(v) * size_m]
                     start = T_true @ gtsam.Pose3.Expmap(xi).matrix()
                     t = time.perf_counter()
-                    res = refine(fi, fj, depth_i, K, K, start, config)
+                    res = refine(fi, fj, depth_i, K, K, start, config, K_depth)
                     t_fm = time.perf_counter() - t
                     t = time.perf_counter()
                     T_icp = refine_point_to_plane(pyr_i, pyr_j, start, VOXELS)

@@ -43,7 +43,8 @@ DATA = ROOT.parent / "shared" / "data" / "7scenes-redkitchen"
 
 def frames(source, indices, rgb_focal: float | None = None):
     """(rgb, T_world_cam, depth, K_rgb, K_depth) of stored frames; ``rgb_focal`` replaces the colour
-    camera's focal length (7-Scenes ships only the depth camera's K, which the adapter gives both)."""
+    camera's focal length (the data folder ships only the depth camera's K, which the adapter then
+    gives both images)."""
     out = []
     for i in indices:
         m = source.meta(i)

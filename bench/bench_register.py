@@ -148,7 +148,7 @@ def sfm_baseline(ws: Workspace) -> dict:
     extraction.use_gpu = False
     extraction.sift.max_num_features = 4096
     reader = pycolmap.ImageReaderOptions()
-    reader.camera_model = "PINHOLE"  # the colour K we store (7-Scenes: the depth K), refined by BA
+    reader.camera_model = "PINHOLE"  # the colour K we store (--rgb-focal's, or the depth K), refined by BA
     reader.camera_params = ",".join(str(x) for x in (K[0, 0], K[1, 1], K[0, 2], K[1, 2]))
     pycolmap.extract_features(db, sfm / "images", camera_mode=pycolmap.CameraMode.SINGLE, reader_options=reader,
                               extraction_options=extraction, device=pycolmap.Device.cpu)

@@ -25,7 +25,7 @@ def test_se3_exp_is_gtsams_expmap():
 def test_refinement_recovers_a_perturbation_on_a_real_pair():
     source = open_capture(need(SEVENSCENES))
     (rgb_i, depth_i, T_wi), (rgb_j, _, T_wj) = _frame(source, 0), _frame(source, 20)  # 0.67 s apart
-    K = source.meta(0).K_rgb
+    K, K_depth = source.meta(0).K_rgb, source.meta(0).K_depth
     T_true = np.linalg.inv(T_wi) @ T_wj
     config = FeaturemetricConfig()
     fi, fj = dense_features(rgb_i, config), dense_features(rgb_j, config)
@@ -33,7 +33,7 @@ def test_refinement_recovers_a_perturbation_on_a_real_pair():
     perturbation = gtsam.Pose3.Expmap(np.r_[np.radians([1.2, -1.2, 1.0]), [0.02, 0.015, -0.015]]).matrix()
     start = T_true @ perturbation  # 2.0 deg, 2.9 cm off
 
-    result = refine(fi, fj, depth_i, K, K, start, config)
+    result = refine(fi, fj, depth_i, K, K, start, config, K_depth)
 
     def error(T):
         E = np.linalg.inv(T_true) @ T
