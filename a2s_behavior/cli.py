@@ -53,7 +53,7 @@ def windows_of(cfg: BehaviorConfig, motions, stride: int | None = None) -> Windo
 
 
 def test_windows(cfg: BehaviorConfig, test) -> Windows:
-    """Every test window (stride 1); ETH/UCY: exactly the standard protocol's windows."""
+    """Every test window (stride 1); ETH/UCY: exactly the standard protocol's windows (``eval.test_windows``)."""
     return keyed_test_windows(cfg, test)[0]
 
 
@@ -63,7 +63,7 @@ def keyed_test_windows(cfg: BehaviorConfig, test) -> tuple[Windows, list | None]
     w = windows_of(cfg, motions, stride=1)
     if cfg.data.dataset != "eth-ucy":
         return w, None
-    keep = datasets.eth_ucy_test_keys(cfg.data)
+    keep = datasets.eth_ucy_test_keys(cfg.data, cfg.eval.test_windows)
     keys = datasets.eth_ucy_window_keys(motions, w)
     idx = [i for i, k in enumerate(keys) if k in keep]
     return w.take(idx), [keys[i] for i in idx]

@@ -73,6 +73,7 @@ class TrainConfig(StrictModel):
     steps: int = Field(4000, ge=1)
     batch: int = Field(64, ge=1)
     lr: float = Field(1e-3, gt=0)
+    weight_decay: float = Field(1e-4, ge=0, description="AdamW's decoupled weight decay")
     seed: int = 0
     checkpoint_every: int = Field(500, ge=1)
     # Augmentation of the windows of a batch, in the ego frame; only for data without a scene or a
@@ -94,6 +95,10 @@ class EvalConfig(StrictModel):
     max_windows: int = Field(200, ge=1, description="test windows (evenly spaced) per trial")
     sampler: Literal["ddpm", "ddim"] = Field("ddim", description="the sampler evaluated (ddim: diffusion.ddim_steps "
                                              "deterministic steps; ddpm: all diffusion.steps)")
+    # eth-ucy: "every" 8 + 12 window of a test pedestrian (Trajectron++, MID and AgentFormer, which LED builds
+    # on; eth 364 windows), or only spans where at least two pedestrians are complete ("social-gan", its
+    # loader's rule; eth 181). Published figures mix the two (BENCHMARKS.md)
+    test_windows: Literal["every", "social-gan"] = "every"
 
 
 class BehaviorConfig(StrictModel):

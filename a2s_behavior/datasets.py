@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
 from a2s_behavior.adapters import dog_mocap, eth_ucy, synthetic
 from a2s_behavior.config import DataConfig
@@ -60,14 +61,15 @@ def usable(motions: list[Motion], frames: int) -> list[Motion]:
     return [m for m in motions if len(m) >= frames]
 
 
-def eth_ucy_test_keys(d: DataConfig) -> set[tuple[str, int, int]]:
+def eth_ucy_test_keys(d: DataConfig, rule: Literal["every", "social-gan"] = "every") -> set[tuple[str, int, int]]:
     """(file stem, pedestrian id, last observed frame id) of the standard test windows of ``d.scene``:
-    every 8 + 12 span of a pedestrian, kept where at least two pedestrians are complete over it, as
-    the Social-GAN loader (whose splits the published figures use) does."""
+    every 8 + 12 span of a pedestrian (``rule`` "every", as Trajectron++, MID and AgentFormer cut them),
+    or only those where at least two pedestrians are complete over the span ("social-gan", as its
+    loader keeps them)."""
     _, test_files = eth_ucy.split(d.scene, d.root or SHARED / "eth-ucy")
     keys = set()
     for f in test_files:
-        w = eth_ucy.test_windows(f, d.past, d.future, d.max_observers, min_agents=2)
+        w = eth_ucy.test_windows(f, d.past, d.future, d.max_observers, min_agents=2 if rule == "social-gan" else 1)
         keys |= {(Path(f).stem, int(a), int(fr)) for a, fr in zip(w["agent_id"], w["frame_id"])}
     return keys
 

@@ -90,11 +90,14 @@ def evaluated_windows(n: int, max_windows: int | None) -> np.ndarray:
 
 
 def evaluate(method, w: Windows, batches, k: int = 16, trials: int = 12, max_windows: int | None = None,
-             control: str | None = None, seed: int = 0, **opts) -> dict:
+             control: str | None = None, seed: int = 0, subsets: dict[str, np.ndarray] | None = None,
+             **opts) -> dict:
     """minADE of each metric (and minFDE as "final"): per trial the mean over windows; returned as mean
-    and std over trials."""
+    and std over trials. ``subsets``: name -> boolean mask over ``w``'s windows; path and final errors
+    are also returned over the evaluated windows of each (the same samples)."""
     idx = evaluated_windows(len(w), max_windows)
-    per_trial = {m: [] for m in (*METRICS, "final")}
+    subsets = {name: np.asarray(mask, bool)[idx] for name, mask in (subsets or {}).items()}
+    per_trial = {m: [] for m in (*METRICS, "final", *(f"{n}/{m}" for n in subsets for m in ("path", "final")))}
     with progress() as bar:
         task = bar.add_task(f"sampling {k} behaviours of {len(idx)} windows" + (f" ({control} given)" if control
                                                                                  else ""), total=trials * len(idx))
@@ -104,12 +107,17 @@ def evaluate(method, w: Windows, batches, k: int = 16, trials: int = 12, max_win
                               **opts)
             truth_path, truth_body = w.path[idx], w.body[idx]
             per_trial["goal"].append(goal_error(s["goal"], w.goal[idx]).mean())
-            per_trial["path"].append(path_error(s["path"], truth_path).mean())
-            per_trial["final"].append(final_error(s["path"], truth_path).mean())
+            pe, fe = path_error(s["path"], truth_path), final_error(s["path"], truth_path)
+            per_trial["path"].append(pe.mean())
+            per_trial["final"].append(fe.mean())
+            for name, mask in subsets.items():
+                per_trial[f"{name}/path"].append(pe[mask].mean())
+                per_trial[f"{name}/final"].append(fe[mask].mean())
             per_trial["orientation"].append(orientation_error(s["path"], truth_path).mean())
             per_trial["body"].append(body_error(s["body"], truth_body, w.body_kind).mean())
     return {m: {"mean": float(np.mean(v)), "std": float(np.std(v))} for m, v in per_trial.items()} | {
-        "windows": len(idx), "k": k, "trials": trials, "control": control}
+        "windows": len(idx), "k": k, "trials": trials, "control": control,
+        "subset_windows": {name: int(mask.sum()) for name, mask in subsets.items()}}
 
 
 def evaluate_row(model, cfg, w: Windows, batches, control: bool = True) -> dict:

@@ -89,7 +89,7 @@ def optimizer(params, cfg: BehaviorConfig):
     none under 3."""
     n = cfg.train.steps
     warm_up = 0.05 if n >= 40 else 2 / n if n >= 3 else 0.0
-    opt = torch.optim.AdamW(params, lr=cfg.train.lr, weight_decay=1e-4)
+    opt = torch.optim.AdamW(params, lr=cfg.train.lr, weight_decay=cfg.train.weight_decay)
     return opt, torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.train.lr, total_steps=n,
                                                     pct_start=warm_up, anneal_strategy="cos")
 

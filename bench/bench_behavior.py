@@ -31,7 +31,7 @@ os.chdir(ROOT)
 from a2s_behavior import datasets
 from a2s_behavior.adapters import synthetic
 from a2s_behavior.adapters.eth_ucy import SCENES
-from a2s_behavior.cli import fit, table, test_windows, usable_motions, windows_of
+from a2s_behavior.cli import fit, keyed_test_windows, table, test_windows, usable_motions, windows_of
 from a2s_behavior.config import BehaviorConfig, variant
 from a2s_behavior.encode import heading_in, to_frame
 from a2s_behavior.evaluate import (
@@ -106,16 +106,27 @@ def eth_ucy(args, cfg):
         t0 = time.time()
         model = fit(c, model_dir(WORK / "behavior-eth-ucy", scene, c), train)
         t_train = time.time() - t0
-        w = test_windows(c, test)
-        r = evaluate(model, w, Batches(w, c.data.spec(), False), c.eval.k, c.eval.trials, sampler=c.eval.sampler)
+        # every window (as Trajectron++, MID and AgentFormer cut them), scored on Social-GAN's subset too
+        c.eval.test_windows = "every"
+        w, keys = keyed_test_windows(c, test)
+        sgan = datasets.eth_ucy_test_keys(c.data, "social-gan")
+        r = evaluate(model, w, Batches(w, c.data.spec(), False), c.eval.k, c.eval.trials, sampler=c.eval.sampler,
+                     subsets={"social-gan": np.array([k in sgan for k in keys])})
         (ade, ade_std), (fde, fde_std) = ((r[m]["mean"], r[m]["std"]) for m in ("path", "final"))
+        g = {m: r[f"social-gan/{m}"]["mean"] for m in ("path", "final")}
         out["scenes"][scene] = {"windows": len(w), "ade": ade, "ade_std": ade_std, "fde": fde, "fde_std": fde_std,
+                                "social_gan": {"windows": r["subset_windows"]["social-gan"], "ade": g["path"],
+                                               "fde": g["final"]},
                                 "train_s": t_train}
-        print(f"{scene}: {len(w)} windows, ADE {ade:.3f} FDE {fde:.3f} (train {t_train:.0f} s)", flush=True)
+        print(f"{scene}: {len(w)} windows, ADE {ade:.3f} FDE {fde:.3f}; Social-GAN's "
+              f"{r['subset_windows']['social-gan']}: ADE {g['path']:.3f} FDE {g['final']:.3f} "
+              f"(train {t_train:.0f} s)", flush=True)
         result_path(args).write_text(json.dumps({**out, "partial": True, "command": " ".join(sys.argv)}, indent=1))
     sc = out["scenes"].values()
-    out["average"] = {"ade": float(np.mean([s["ade"] for s in sc])), "fde": float(np.mean([s["fde"] for s in sc]))}
-    print(f"average: ADE {out['average']['ade']:.3f} FDE {out['average']['fde']:.3f}")
+    out["average"] = {"ade": float(np.mean([s["ade"] for s in sc])), "fde": float(np.mean([s["fde"] for s in sc])),
+                      "social_gan": {m: float(np.mean([s["social_gan"][m] for s in sc])) for m in ("ade", "fde")}}
+    print(f"average: ADE {out['average']['ade']:.3f} FDE {out['average']['fde']:.3f}; Social-GAN's windows: ADE "
+          f"{out['average']['social_gan']['ade']:.3f} FDE {out['average']['social_gan']['fde']:.3f}")
     return out
 
 

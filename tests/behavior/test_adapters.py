@@ -10,7 +10,9 @@ import numpy as np
 import pytest
 from support import DATA, need
 
+from a2s_behavior import datasets
 from a2s_behavior.adapters import dog_mocap, eth_ucy
+from a2s_behavior.config import DataConfig
 from a2s_behavior.data import MotionError
 from a2s_behavior.encode import WindowSpec, make_windows
 
@@ -200,6 +202,13 @@ def test_eth_ucy_windows_cut_from_the_tracks(stem):
 
 def test_eth_ucy_social_gan_filter_keeps_fewer_windows():
     assert len(eth_ucy.test_windows(eth_file("biwi_eth"), min_agents=2)["frame_id"]) < WINDOWS_8_12["eth"]
+
+
+@pytest.mark.parametrize("scene, social_gan", [("eth", 181), ("hotel", 1053)])
+def test_eth_ucy_test_sets_by_rule(scene, social_gan):
+    d = DataConfig(dataset="eth-ucy", fps=2.5, past=8, future=12, max_observers=8, scene=scene, root=str(need(ETH_UCY)))
+    every, sgan = datasets.eth_ucy_test_keys(d), datasets.eth_ucy_test_keys(d, "social-gan")
+    assert len(every) == WINDOWS_8_12[scene] and len(sgan) == social_gan and sgan < every
 
 
 @pytest.mark.parametrize("text, problem", [("0 1 2\n", "3 columns"), ("0 1 a b\n", "not a number"),

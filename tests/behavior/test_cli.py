@@ -94,7 +94,7 @@ ETH_TINY = ["--set", "model.code_dim=8", "--set", "model.goal_hidden=32", "--set
 
 
 def test_predict_writes_every_standard_window_and_samples_as_told(tmp_path, capsys):
-    """ETH/UCY hotel (1,053 standard test windows); a given checkpoint samples with the config's
+    """ETH/UCY hotel (1,197 test windows); a given checkpoint samples with the config's
     sampling keys (the goal pool here), not with those it was trained beside."""
     root = need(DATA / "eth-ucy")
     common = ["--set", "data.scene=hotel", "--set", f"data.root={root}", *ETH_TINY]
@@ -108,7 +108,7 @@ def test_predict_writes_every_standard_window_and_samples_as_told(tmp_path, caps
         outs[pool] = np.load(f)
     z = outs[0]
     n = len(z["frame_id"])
-    assert n == 1053 and z["past"].shape == (n, 8, 2) and z["future"].shape == (n, 12, 2)
+    assert n == 1197 and z["past"].shape == (n, 8, 2) and z["future"].shape == (n, 12, 2)
     assert z["samples"].shape == (n, 3, 12, 2) and np.isfinite(z["samples"]).all()
     assert len(set(zip(z["source_file"], z["agent_id"], z["frame_id"]))) == n  # one row per window
     # the printed best-of-K ADE is the one the file gives

@@ -45,6 +45,18 @@ def test_overfits_a_handful_of_windows(setup):
     assert r["body"]["mean"] < 0.6 * mean_body
 
 
+def test_subset_errors_are_of_the_same_samples(setup):
+    cfg, w, _, _ = setup
+    a = np.array([True, False, True, False])
+    r = evaluate(LocationPrior.fit(w), w, Batches(w, cfg.data.spec(), True), k=3, trials=1,
+                 subsets={"a": a, "b": ~a, "all": np.ones(4, bool)})
+    assert r["subset_windows"] == {"a": 2, "b": 2, "all": 4}
+    for m in ("path", "final"):
+        assert r[f"all/{m}"]["mean"] == pytest.approx(r[m]["mean"])
+        assert (r[f"a/{m}"]["mean"] + r[f"b/{m}"]["mean"]) / 2 == pytest.approx(r[m]["mean"])
+        assert r[f"a/{m}"]["mean"] != pytest.approx(r[f"b/{m}"]["mean"])
+
+
 def test_fixed_goal_steers_the_path(setup):
     cfg, w, model, _ = setup
     b = Batches(w, cfg.data.spec(), True)(np.arange(4))
