@@ -40,13 +40,12 @@ from torch import nn
 
 from a2s_slam.config import StrictModel, config_hash
 from a2s_slam.features import CELL, DenseBackend, backend_hash_exclude, dense_maps
-from a2s_slam.geometry import project_to_so3, rotation_angle
+from a2s_slam.geometry import project_to_so3, rotation_angle, scale_intrinsics
 from a2s_slam.localizer_views import (
     camera_rays,
     cell_centres,
     depth_along_rays,
     resize,
-    scale_intrinsics,
     training_views,
 )
 from a2s_slam.log import log, progress

@@ -17,7 +17,7 @@ import torch.nn.functional as F
 
 from a2s_slam.errors import A2SError
 from a2s_slam.features import CELL, dense_size
-from a2s_slam.geometry import scale_intrinsics  # noqa: F401 (imported from here by the localizer and tests)
+from a2s_slam.geometry import scale_intrinsics
 from a2s_slam.log import progress
 from a2s_slam.pointcloud import points_from_depth, transform
 

@@ -13,7 +13,7 @@ from support import assert_same_localizer
 from a2s_slam.capture import open_capture
 from a2s_slam.config import config_hash
 from a2s_slam.features import backend_hash_exclude
-from a2s_slam.geometry import rotation_angle
+from a2s_slam.geometry import rotation_angle, scale_intrinsics
 from a2s_slam.localizer import (
     Localizer,
     LocalizerConfig,
@@ -29,7 +29,6 @@ from a2s_slam.localizer_views import (
     cell_centres,
     fuse_scan,
     look_rotation,
-    scale_intrinsics,
     training_views,
 )
 from a2s_slam.pointcloud import transform
