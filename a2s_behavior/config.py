@@ -48,6 +48,12 @@ class ModelConfig(StrictModel):
     shared_codes: bool = Field(True, description="one set of ω encoders for every stage (False: each stage, "
                                "goal, path and body, has its own)")
     goal_hidden: int = Field(128, ge=16)
+    goal_stage: Literal["diffusion", "hypotheses"] = Field(
+        "diffusion", description="the hierarchical model's goal stage: a goal denoiser (the reference's), or "
+        "a head that predicts goal_hypotheses goals at once, trained by a relaxed winner-takes-all loss (for "
+        "best-of-K benchmarks: it optimises what they score); the baselines keep their own goal stage")
+    goal_hypotheses: int = Field(20, ge=1, description="goal_stage hypotheses: goals per window (K ≤ this; a "
+                                 "smaller K takes the k-means centres of them)")
     unet_base: int = Field(32, ge=8)
     unet_levels: int = Field(2, ge=1, le=4)
 

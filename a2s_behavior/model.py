@@ -2,7 +2,9 @@
 denoiser, a path ControlUNet controlled by the goal and a body ControlUNet controlled by the path
 (goal → path → body). The same codes drive the learned baselines: ``one_stage`` (one denoiser over
 path and body; the goal is the path's end) and ``gaussian`` (the same hierarchy, each stage a
-Gaussian trained by NLL). Diffusion runs on normalised data (per-channel mean and std of training)."""
+Gaussian trained by NLL). Diffusion runs on normalised data (per-channel mean and std of training).
+With ``model.goal_stage: hypotheses`` the goal denoiser is replaced by a head that predicts H goals at
+once (relaxed winner-takes-all), for best-of-K benchmarks; the path and body stages are unchanged."""
 
 from __future__ import annotations
 
@@ -75,8 +77,10 @@ class BehaviorModel(nn.Module):
         self.stage_codes = None if m.shared_codes else nn.ModuleDict({s: make() for s in stages})
         c = (self.codes or self.stage_codes[stages[0]]).dim
         unet = {"base": m.unet_base, "levels": m.unet_levels}
+        self.hypotheses = m.goal_hypotheses if self.method == "hierarchical" and m.goal_stage == "hypotheses" else 0
         if self.method == "hierarchical":
-            self.goal_net = GoalDenoiser(3, c, hidden=m.goal_hidden)
+            self.goal_net = (MLP(c, 3 * self.hypotheses, hidden=m.goal_hidden, layers=3) if self.hypotheses
+                             else GoalDenoiser(3, c, hidden=m.goal_hidden))
             self.path_net = ControlUNet1D(5, c, 3, **unet)
             self.body_net = ControlUNet1D(D, c, 5, **unet) if D else None
         elif self.method == "one_stage":
@@ -127,7 +131,8 @@ class BehaviorModel(nn.Module):
         drop = self.cfg.diffusion.cond_drop
         if self.method == "hierarchical":
             goal_ctl = b["goal"][:, None].expand(-1, self.future, -1)
-            out = {"goal": self.diffusion.loss(self.goal_net, b["goal"], drop_prob=drop, cond=cond("goal")),
+            out = {"goal": (_best_of(self.goal_hypotheses(cond("goal")), batch["goal"]) if self.hypotheses else
+                            self.diffusion.loss(self.goal_net, b["goal"], drop_prob=drop, cond=cond("goal"))),
                    "path": self.diffusion.loss(self.path_net, b["path"], drop_prob=drop, cond=cond("path"),
                                                control=goal_ctl)}
             if self.body_net is not None:
@@ -192,10 +197,23 @@ class BehaviorModel(nn.Module):
         body = self.norm["body"].inverse(full)
         return {"goal": g.view(B, k, 3), "path": p.view(B, k, F, 5), "body": body.view(B, k, F, self.body_dim)}
 
+    def goal_hypotheses(self, omega: torch.Tensor) -> torch.Tensor:
+        """(B, H, 3) the goal head's hypotheses (metres, the window's frame) for codes ``omega`` (B, C)."""
+        return self.norm["goal"].inverse(self.goal_net(omega).view(len(omega), self.hypotheses, 3))
+
     def _goals(self, cond, B: int, k: int, opts: dict, generator) -> torch.Tensor:
         """K normalised goals for each of B windows (B * K, 3), ω from ``cond`` (``conditions``):
-        sampled, or the k-means centres (in metres) of a pool of ``diffusion.goal_pool`` samples."""
+        sampled, or the k-means centres (in metres) of a pool of ``diffusion.goal_pool`` samples; with a
+        hypotheses head, its hypotheses (or the k-means centres of them, for fewer)."""
         d = self.cfg.diffusion
+        if self.hypotheses:
+            if k > self.hypotheses:
+                raise A2SError(f"this model predicts model.goal_hypotheses = {self.hypotheses} goals per window: it "
+                               f"cannot give K = {k} (ask for at most {self.hypotheses}, or train with more)")
+            goals = self.goal_hypotheses(cond("goal", 1))
+            if k < self.hypotheses:
+                goals = kmeans(goals, k, generator=generator)
+            return self.norm["goal"](goals).reshape(B * k, 3)
         n = max(k, d.goal_pool)
         omega = cond("goal", n)
         if self.method == "gaussian":
@@ -206,6 +224,14 @@ class BehaviorModel(nn.Module):
             return goals
         centres = kmeans(self.norm["goal"].inverse(goals).view(B, n, 3), k, generator=generator)
         return self.norm["goal"](centres).view(B * k, 3)
+
+
+def _best_of(goals: torch.Tensor, goal: torch.Tensor, relax: float = 0.05) -> torch.Tensor:
+    """Relaxed winner-takes-all loss (Rupprecht et al., ICCV 2017) of hypotheses ``goals`` (B, H, 3) for the
+    true ``goal`` (B, 3), in metres: the distance of the nearest hypothesis, plus ``relax`` times the mean
+    distance of all (so that none is left where no goal ever falls)."""
+    d = (goals - goal[:, None]).norm(dim=-1)
+    return (1 - relax) * d.min(1).values.mean() + relax * d.mean()
 
 
 def _nll(out: torch.Tensor, x: torch.Tensor) -> torch.Tensor:

@@ -168,6 +168,8 @@ def eth_ucy_val(args, cfg):
         model.cfg.diffusion.clip_x0, model.cfg.diffusion.goal_pool = clip, pool
         t = time.time()
         r = evaluate(model, w, batches, c.eval.k, c.eval.trials, sampler=c.eval.sampler, guidance=guidance)
+        if model.hypotheses:  # the head's goals: no pool, no guidance of the goal
+            pool = None
         row = {"guidance": guidance, "clip_x0": clip, "goal_pool": pool, "ade": r["path"]["mean"],
                "fde": r["final"]["mean"], "eval_s": time.time() - t}
         out["grid"].append(row)
@@ -243,6 +245,8 @@ def goal_only(args, cfg):
     input: the motion does not say)."""
     if cfg.model.method != "hierarchical":
         raise SystemExit(f"goal: model.method must be hierarchical (got {cfg.model.method!r})")
+    if cfg.model.goal_stage != "diffusion":
+        raise SystemExit("goal: trains the goal denoiser alone; leave model.goal_stage at diffusion")
     d, e, diff = cfg.data, cfg.eval, cfg.diffusion
     if args.places and args.extra_worlds:
         raise SystemExit("goal: --places reads the table's world only; leave out --extra-worlds")

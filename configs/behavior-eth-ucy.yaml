@@ -10,9 +10,16 @@ data:
   scene: eth
 model:
   use_scene: false  # ETH/UCY has no scene grid
+  # chosen on the training files (bench_behavior.py eth-ucy-val, BENCHMARKS.md): 20 goal hypotheses trained
+  # best-of-K (FDE 0.366 against the denoiser's 0.405), without the other pedestrians (with them the head
+  # overfits: 0.378), trained longer (6000 steps of 256: 0.236 / 0.360 against 0.254 / 0.366)
+  goal_stage: hypotheses
+  goal_hypotheses: 20
+  goal_hidden: 256
+  use_observer: false
 train:
-  steps: 3000
-  batch: 128
+  steps: 6000
+  batch: 256
 eval:
   sampler: ddim
   k: 20
@@ -22,4 +29,4 @@ diffusion:
   sampler: ddim  # 10 deterministic steps: the 24k univ windows × 20 samples stay minutes, not hours
   ddim_steps: 10
   goal_sampler: ddpm  # chosen on the training files (bench_behavior.py eth-ucy-val): FDE 0.453 against DDIM's 0.472
-  goal_pool: 100  # 20 goals = k-means centres of 100 samples; chosen on the training files (FDE 0.384 against 0.464)
+  goal_pool: 100  # (a goal denoiser only: model.goal_stage=diffusion) 20 goals = k-means centres of 100 samples; chosen on the training files (FDE 0.384 against 0.464)

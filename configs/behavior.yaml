@@ -31,6 +31,8 @@ model:
   code_dim: 64
   shared_codes: true
   goal_hidden: 128
+  goal_stage: diffusion  # or hypotheses: goal_hypotheses goals at once, best-of-K trained (docs/behavior.md)
+  goal_hypotheses: 20
   unet_base: 32
   unet_levels: 2
 diffusion:
@@ -47,6 +49,7 @@ train:
   steps: 4000
   batch: 64
   lr: 0.001
+  weight_decay: 0.0001
   seed: 0
   checkpoint_every: 500
   mirror: false  # flip windows left-right at random (data without a scene or a body only)
@@ -56,3 +59,4 @@ eval:
   trials: 12
   max_windows: 200
   sampler: ddim
+  test_windows: every  # eth-ucy: every 8 + 12 window (Trajectron++, MID), or social-gan (its loader's subset)

@@ -7,6 +7,7 @@ import json
 
 import numpy as np
 import pytest
+import yaml
 from support import DATA, need
 
 from a2s_behavior.adapters.synthetic import simulate_world
@@ -85,6 +86,9 @@ def test_shipped_configs_are_valid_and_behavior_yaml_is_the_defaults():
 
     configs = Path(__file__).resolve().parents[2] / "configs"
     assert load_config(BehaviorConfig, configs / "behavior.yaml") == BehaviorConfig()
+    written = yaml.safe_load((configs / "behavior.yaml").read_text())
+    for section, model in BehaviorConfig.model_fields.items():  # every key is written, none left to defaults
+        assert sorted(written[section]) == sorted(model.annotation.model_fields), section
     for name in ("behavior-eth-ucy.yaml", "behavior-dog.yaml", "behavior-demo.yaml"):
         load_config(BehaviorConfig, configs / name)  # unknown keys or bad values would raise
 
@@ -95,11 +99,11 @@ ETH_TINY = ["--set", "model.code_dim=8", "--set", "model.goal_hidden=32", "--set
 
 def test_predict_writes_every_standard_window_and_samples_as_told(tmp_path, capsys):
     """ETH/UCY hotel (1,197 test windows); a given checkpoint samples with the config's
-    sampling keys (the goal pool here), not with those it was trained beside."""
+    sampling keys (the goal pool here, of a goal denoiser), not with those it was trained beside."""
     root = need(DATA / "eth-ucy")
     common = ["--set", "data.scene=hotel", "--set", f"data.root={root}", *ETH_TINY]
     assert run(["train", "--out", str(tmp_path / "m"), "--config", "configs/behavior-eth-ucy.yaml", *common,
-                "--set", "diffusion.goal_pool=0"]) == 0
+                "--set", "diffusion.goal_pool=0", "--set", "model.goal_stage=diffusion"]) == 0  # pools need it
     outs = {}
     for pool in (0, 12):
         f = tmp_path / f"p{pool}.npz"
@@ -115,6 +119,16 @@ def test_predict_writes_every_standard_window_and_samples_as_told(tmp_path, caps
     ade = np.linalg.norm(z["samples"] - z["future"][:, None], axis=-1).mean(-1).min(1).mean()
     assert f"ADE {ade:.3f}" in capsys.readouterr().out
     assert not np.allclose(outs[12]["samples"], z["samples"])  # the pool was used
+    # the config as shipped: 20 goal hypotheses; K of them, never more
+    assert run(["train", "--out", str(tmp_path / "h"), "--config", "configs/behavior-eth-ucy.yaml", *common]) == 0
+    f = tmp_path / "h.npz"
+    assert run(["predict", "--scene", "hotel", "--k", "3", "--checkpoint", str(tmp_path / "h"), "--out", str(f),
+                *common]) == 0
+    assert np.load(f)["samples"].shape == (n, 3, 12, 2)
+    capsys.readouterr()
+    assert run(["predict", "--scene", "hotel", "--k", "21", "--checkpoint", str(tmp_path / "h"),
+                "--out", str(tmp_path / "h21.npz"), *common]) == 2
+    assert "goal_hypotheses = 20" in capsys.readouterr().err.replace("\n", "")
     # a model that held out hotel is not scored on eth, whose windows it trained on
     assert run(["predict", "--scene", "eth", "--checkpoint", str(tmp_path / "m"), "--out", str(tmp_path / "e.npz"),
                 *common]) == 2

@@ -13,6 +13,8 @@ from a2s_behavior.baselines import LocationPrior
 from a2s_behavior.config import BehaviorConfig, variant
 from a2s_behavior.encode import make_windows
 from a2s_behavior.evaluate import evaluate
+from a2s_behavior.model import _best_of
+from a2s_behavior.nets import MLP, GoalDenoiser
 from a2s_behavior.train import Batches, _trained_as, augment, load, optimizer, train, training_hash
 from a2s_slam.errors import A2SError
 
@@ -142,6 +144,54 @@ def test_location_prior_goal_pool_gives_distinct_visited_places(setup):
     for s in range(5):
         g = pooled.sample(w, idx, 3, w.path.shape[1], torch.Generator().manual_seed(s))["goal"]
         assert distinct(g).all()  # three centres, never one place twice
+
+
+def test_relaxed_winner_takes_all_covers_both_modes():
+    """Goals at y = +1 or -1 whatever the input: two hypotheses trained by the best-of loss go one to
+    each mode, where a regression to the mean would sit at 0 between them."""
+    torch.manual_seed(0)
+    head = MLP(4, 2 * 3, hidden=32)
+    opt = torch.optim.Adam(head.parameters(), 1e-2)
+    for _ in range(300):
+        x = torch.randn(64, 4)
+        goal = torch.zeros(64, 3)
+        goal[:, 1] = torch.where(torch.rand(64) < 0.5, 1.0, -1.0)
+        loss = _best_of(head(x).view(64, 2, 3), goal)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    h = head(torch.randn(256, 4)).view(256, 2, 3).detach()
+    y = h[..., 1].sort(1).values
+    assert (y[:, 0] + 1).abs().mean() < 0.15 and (y[:, 1] - 1).abs().mean() < 0.15
+    assert h[..., [0, 2]].abs().mean() < 0.15
+
+
+def test_goal_hypotheses_head_covers_both_goals_of_a_window_and_the_paths_follow(setup, tmp_path):
+    """Each of the four windows twice, the second time with its future moved 1.5 m to the agent's left:
+    one past, two goals. The head's hypotheses cover both (a single regression would sit between them)."""
+    _cfg, w, _, _ = setup
+    two = w.take(np.r_[0:4, 0:4])
+    two.path = two.path.copy()
+    two.path[4:, :, 1] += 1.5  # ego frame: y is the agent's left
+    c = BehaviorConfig.model_validate({**TINY, "model": {**TINY["model"], "goal_stage": "hypotheses",
+                                                         "goal_hypotheses": 4}})
+    model = train(c, two, tmp_path)
+    assert not isinstance(model.goal_net, GoalDenoiser)
+    b = Batches(two, c.data.spec(), True)(np.arange(4))
+    s = model.sample(b, 4, torch.Generator().manual_seed(1))
+    again = model.sample(b, 4, torch.Generator().manual_seed(2))
+    assert torch.equal(s["goal"], again["goal"])  # the head is deterministic; the paths are sampled
+    assert not torch.equal(s["path"], again["path"])
+    g = s["goal"]  # (4 windows, 4 hypotheses, 3)
+    for truth in (two.goal[:4], two.goal[4:]):
+        assert (g - torch.from_numpy(truth)[:, None]).norm(dim=-1).min(1).values.max() < 0.4
+    end = s["path"][:, :, -1, :3]
+    assert (end - g).norm(dim=-1).mean() < 0.5 * (end - g.flip(1)).norm(dim=-1).mean() + 0.05
+    k2 = model.sample(b, 2, torch.Generator().manual_seed(1))["goal"]  # fewer: k-means centres of the four
+    assert k2.shape == (4, 2, 3) and (k2[:, 0] - k2[:, 1]).norm(dim=-1).min() > 0.75  # one near each goal
+    with pytest.raises(A2SError, match="goal_hypotheses = 4"):
+        model.sample(b, 5)
+    assert training_hash(c) != training_hash(BehaviorConfig.model_validate(TINY))
 
 
 @pytest.mark.parametrize("name", ["gaussian", "one_stage", "location_prior", "no_scene", "world_frame"])
