@@ -170,8 +170,7 @@ def test_goal_hypotheses_head_covers_both_goals_of_a_window_and_the_paths_follow
     """Each of the four windows twice, the second time with its future moved 1.5 m to the agent's left:
     one past, two goals. The head's hypotheses cover both (a single regression would sit between them)."""
     _cfg, w, _, _ = setup
-    two = w.take(np.r_[0:4, 0:4])
-    two.path = two.path.copy()
+    two = w.take(np.r_[0:4, 0:4])  # a copy: its paths can be changed
     two.path[4:, :, 1] += 1.5  # ego frame: y is the agent's left
     c = BehaviorConfig.model_validate({**TINY, "model": {**TINY["model"], "goal_stage": "hypotheses",
                                                          "goal_hypotheses": 4}})
