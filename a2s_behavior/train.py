@@ -155,11 +155,14 @@ SAMPLING_ONLY = {"eval": None,
 
 def training_hash(cfg: BehaviorConfig) -> str:
     """The hash of what training depends on: a checkpoint stays valid when only how it is sampled or
-    evaluated changes (``SAMPLING_ONLY``)."""
+    evaluated changes (``SAMPLING_ONLY``), or a key that the trained stages do not read
+    (``model.goal_hypotheses`` under a goal denoiser)."""
     tree = cfg.model_dump(mode="json")
     for section, keys in SAMPLING_ONLY.items():
         for k in keys or list(tree[section]):
             tree[section].pop(k)
+    if cfg.model.goal_stage != "hypotheses" or cfg.model.method != "hierarchical":
+        tree["model"].pop("goal_hypotheses")
     return hashlib.sha256(json.dumps(tree, sort_keys=True).encode()).hexdigest()[:16]
 
 

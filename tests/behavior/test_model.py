@@ -191,6 +191,11 @@ def test_goal_hypotheses_head_covers_both_goals_of_a_window_and_the_paths_follow
     with pytest.raises(A2SError, match="goal_hypotheses = 4"):
         model.sample(b, 5)
     assert training_hash(c) != training_hash(BehaviorConfig.model_validate(TINY))
+    more = c.model_copy(update={"model": c.model.model_copy(update={"goal_hypotheses": 6})})
+    assert training_hash(more) != training_hash(c)  # the head's size is trained
+    tiny = BehaviorConfig.model_validate(TINY)  # a goal denoiser does not read it: its model is reused
+    assert training_hash(tiny.model_copy(update={"model": tiny.model.model_copy(update={"goal_hypotheses": 6})})) \
+        == training_hash(tiny)
 
 
 @pytest.mark.parametrize("name", ["gaussian", "one_stage", "location_prior", "no_scene", "world_frame"])
