@@ -166,9 +166,9 @@ def table(methods: dict) -> str:
         lines.append(f"| {name} | " + " | ".join(f"{f[m]['mean']:.3f} ± {f[m]['std']:.3f}" for m in METRICS) + " |")
     lines += ["", "| control | path given goal (m) | body given path |", "|---|---|---|"]
     for name, row in methods.items():
-        if "path_given_goal" in row:
-            lines.append(f"| {name} | {row['path_given_goal']['path']['mean']:.3f} | "
-                         f"{row['body_given_path']['body']['mean']:.3f} |")
+        if "body_given_path" in row:
+            given_goal = f"{row['path_given_goal']['path']['mean']:.3f}" if "path_given_goal" in row else "—"
+            lines.append(f"| {name} | {given_goal} | {row['body_given_path']['body']['mean']:.3f} |")
     return "\n".join(lines)
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from a2s_behavior.encode import WindowSpec
 from a2s_slam.config import StrictModel
@@ -54,8 +54,19 @@ class ModelConfig(StrictModel):
         "best-of-K benchmarks: it optimises what they score); the baselines keep their own goal stage")
     goal_hypotheses: int = Field(20, ge=1, description="goal_stage hypotheses: goals per window (K ≤ this; a "
                                  "smaller K takes the k-means centres of them)")
+    path_stage: Literal["diffusion", "hypotheses"] = Field(
+        "diffusion", description="the hierarchical model's path stage: the path ControlUNet controlled by the goal "
+        "(the reference's), or (with goal_stage hypotheses) the goal head predicting each hypothesis's whole path, "
+        "its goal the path's end; the body stage is unchanged")
     unet_base: int = Field(32, ge=8)
     unet_levels: int = Field(2, ge=1, le=4)
+
+    @model_validator(mode="after")
+    def _path_head_needs_goal_head(self):
+        if self.path_stage == "hypotheses" and self.goal_stage != "hypotheses":
+            raise ValueError("model.path_stage hypotheses needs model.goal_stage hypotheses (one head predicts "
+                             "the goals and their paths)")
+        return self
 
 
 class DiffusionConfig(StrictModel):

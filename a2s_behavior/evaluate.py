@@ -122,11 +122,13 @@ def evaluate(method, w: Windows, batches, k: int = 16, trials: int = 12, max_win
 
 def evaluate_row(model, cfg, w: Windows, batches, control: bool = True) -> dict:
     """One row of the table: free sampling, and (unless 1-stage) the control table's path given the
-    true goal and body given the true path; diffusion models sample with ``cfg.eval.sampler``."""
+    true goal and body given the true path (a path head has no path given a goal: only the body's);
+    diffusion models sample with ``cfg.eval.sampler``."""
     e = cfg.eval
     opts = {"sampler": e.sampler} if cfg.model.method in ("hierarchical", "one_stage") else {}
     row = {"free": evaluate(model, w, batches, e.k, e.trials, e.max_windows, **opts)}
     if control and cfg.model.method != "one_stage":
-        for name, given in (("path_given_goal", "goal"), ("body_given_path", "path")):
+        given_goal = [] if getattr(model, "path_head", False) else [("path_given_goal", "goal")]
+        for name, given in given_goal + [("body_given_path", "path")]:
             row[name] = evaluate(model, w, batches, e.k, e.trials, e.max_windows, control=given, **opts)
     return row

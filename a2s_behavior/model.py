@@ -4,7 +4,8 @@ denoiser, a path ControlUNet controlled by the goal and a body ControlUNet contr
 path and body; the goal is the path's end) and ``gaussian`` (the same hierarchy, each stage a
 Gaussian trained by NLL). Diffusion runs on normalised data (per-channel mean and std of training).
 With ``model.goal_stage: hypotheses`` the goal denoiser is replaced by a head that predicts H goals at
-once (relaxed winner-takes-all), for best-of-K benchmarks; the path and body stages are unchanged."""
+once (relaxed winner-takes-all), for best-of-K benchmarks; with ``model.path_stage: hypotheses`` as well,
+the head predicts each hypothesis's whole path (its goal is the path's end). The body stage is unchanged."""
 
 from __future__ import annotations
 
@@ -72,16 +73,19 @@ class BehaviorModel(nn.Module):
                                    for k in ("goal", "path", "body", "past", "observer")})
         F, D = self.future, len(self.body_keep)
         make = lambda: Codes(cfg, int(stats["past_size"]), int(stats["observer_size"]), int(stats["scene_channels"]))
-        stages = ("joint",) if self.method == "one_stage" else ("goal", "path", "body") if D else ("goal", "path")
+        self.hypotheses = m.goal_hypotheses if self.method == "hierarchical" and m.goal_stage == "hypotheses" else 0
+        self.path_head = bool(self.hypotheses) and m.path_stage == "hypotheses"
+        stages = ("joint",) if self.method == "one_stage" else (
+            ("goal",) + (() if self.path_head else ("path",)) + (("body",) if D else ()))
         self.codes = make() if m.shared_codes else None
         self.stage_codes = None if m.shared_codes else nn.ModuleDict({s: make() for s in stages})
         c = (self.codes or self.stage_codes[stages[0]]).dim
         unet = {"base": m.unet_base, "levels": m.unet_levels}
-        self.hypotheses = m.goal_hypotheses if self.method == "hierarchical" and m.goal_stage == "hypotheses" else 0
         if self.method == "hierarchical":
-            self.goal_net = (MLP(c, 3 * self.hypotheses, hidden=m.goal_hidden, layers=3) if self.hypotheses
+            per = F * 5 if self.path_head else 3  # each hypothesis: a whole path, or a goal
+            self.goal_net = (MLP(c, per * self.hypotheses, hidden=m.goal_hidden, layers=3) if self.hypotheses
                              else GoalDenoiser(3, c, hidden=m.goal_hidden))
-            self.path_net = ControlUNet1D(5, c, 3, **unet)
+            self.path_net = None if self.path_head else ControlUNet1D(5, c, 3, **unet)
             self.body_net = ControlUNet1D(D, c, 5, **unet) if D else None
         elif self.method == "one_stage":
             self.joint_net = ControlUNet1D(5 + D, c, None, **unet)
@@ -129,6 +133,12 @@ class BehaviorModel(nn.Module):
         b = self.prepare(batch)
         cond = self.conditions(b)
         drop = self.cfg.diffusion.cond_drop
+        if self.method == "hierarchical" and self.path_head:
+            out = {"path": _best_path(self.path_hypotheses(cond("goal")), batch["path"])}
+            if self.body_net is not None:
+                out["body"] = self.diffusion.loss(self.body_net, b["body"], drop_prob=drop, cond=cond("body"),
+                                                  control=b["path"])
+            return out
         if self.method == "hierarchical":
             goal_ctl = b["goal"][:, None].expand(-1, self.future, -1)
             out = {"goal": (_best_of(self.goal_hypotheses(cond("goal")), batch["goal"]) if self.hypotheses else
@@ -171,6 +181,12 @@ class BehaviorModel(nn.Module):
             x = self.diffusion.sample(self.joint_net, (B * k, F, 5 + D), cond=cond("joint"), control=None, **opts)
             n_path, n_body = x[..., :5], x[..., 5:]
         elif self.method == "hierarchical":
+            if self.path_head and n_path is None and n_goal is not None:
+                raise A2SError("this model's paths are the hypotheses of its goal head (model.path_stage "
+                               "hypotheses): it cannot sample a path to a given goal; give the path, or use a "
+                               "model with path_stage diffusion")
+            if self.path_head and n_path is None:
+                n_path = self._paths(cond, B, k, generator)
             if n_path is None and n_goal is None:
                 n_goal = self._goals(cond, B, k, opts, generator)
             if n_path is None:
@@ -199,7 +215,28 @@ class BehaviorModel(nn.Module):
 
     def goal_hypotheses(self, omega: torch.Tensor) -> torch.Tensor:
         """(B, H, 3) the goal head's hypotheses (metres, the window's frame) for codes ``omega`` (B, C)."""
+        if self.path_head:
+            return self.path_hypotheses(omega)[:, :, -1, :3]
         return self.norm["goal"].inverse(self.goal_net(omega).view(len(omega), self.hypotheses, 3))
+
+    def path_hypotheses(self, omega: torch.Tensor) -> torch.Tensor:
+        """(B, H, F, 5) a path head's hypotheses (positions in metres and headings, the window's frame)."""
+        return self.norm["path"].inverse(self.goal_net(omega).view(len(omega), self.hypotheses, self.future, 5))
+
+    def _paths(self, cond, B: int, k: int, generator) -> torch.Tensor:
+        """K normalised paths of a path head for each of B windows (B * K, F, 5): its hypotheses, or for
+        fewer, the hypothesis nearest each k-means centre of their positions (a medoid: a path the head
+        predicted, headings included)."""
+        if k > self.hypotheses:
+            raise A2SError(f"this model predicts model.goal_hypotheses = {self.hypotheses} paths per window: it "
+                           f"cannot give K = {k} (ask for at most {self.hypotheses}, or train with more)")
+        paths = self.path_hypotheses(cond("goal", 1))  # (B, H, F, 5)
+        if k < self.hypotheses:
+            flat = paths[..., :3].flatten(2)
+            centres = kmeans(flat, k, generator=generator)
+            nearest = torch.cdist(centres, flat).argmin(-1)  # (B, k)
+            paths = paths[torch.arange(B)[:, None], nearest]
+        return self.norm["path"](paths).reshape(B * k, self.future, 5)
 
     def _goals(self, cond, B: int, k: int, opts: dict, generator) -> torch.Tensor:
         """K normalised goals for each of B windows (B * K, 3), ω from ``cond`` (``conditions``):
@@ -232,6 +269,17 @@ def _best_of(goals: torch.Tensor, goal: torch.Tensor, relax: float = 0.05) -> to
     distance of all (so that none is left where no goal ever falls)."""
     d = (goals - goal[:, None]).norm(dim=-1)
     return (1 - relax) * d.min(1).values.mean() + relax * d.mean()
+
+
+def _best_path(paths: torch.Tensor, path: torch.Tensor, relax: float = 0.05) -> torch.Tensor:
+    """The relaxed winner-takes-all loss of ``_best_of`` for whole-path hypotheses ``paths`` (B, H, F, 5)
+    against the true ``path`` (B, F, 5): a hypothesis's cost is its mean plus its final position error
+    (metres: the ADE and FDE that best-of-K scores) plus its mean heading error (the chord between the
+    (cos, sin) pairs, about radians), and the nearest in position is the winner."""
+    pos = (paths[..., :3] - path[:, None, :, :3]).norm(dim=-1)  # (B, H, F)
+    cost = pos.mean(-1) + pos[..., -1] + (paths[..., 3:] - path[:, None, :, 3:]).norm(dim=-1).mean(-1)
+    win = (pos.mean(-1) + pos[..., -1]).argmin(1)
+    return (1 - relax) * cost[torch.arange(len(cost)), win].mean() + relax * cost.mean()
 
 
 def _nll(out: torch.Tensor, x: torch.Tensor) -> torch.Tensor:

@@ -15,6 +15,9 @@ model:
   # overfits: 0.378), trained longer (6000 steps of 256: 0.236 / 0.360 against 0.254 / 0.366)
   goal_stage: hypotheses
   goal_hypotheses: 20
+  # the head predicts each hypothesis's whole path, not only its goal (no path denoiser): validation
+  # 0.205 / 0.354 against 0.236 / 0.360 with the path denoiser after the goal head
+  path_stage: hypotheses
   goal_hidden: 256
   use_observer: false
 train:

@@ -33,6 +33,7 @@ model:
   goal_hidden: 128
   goal_stage: diffusion  # or hypotheses: goal_hypotheses goals at once, best-of-K trained (docs/behavior.md)
   goal_hypotheses: 20
+  path_stage: diffusion  # or hypotheses (with goal_stage hypotheses): the head predicts each hypothesis's whole path
   unet_base: 32
   unet_levels: 2
 diffusion:

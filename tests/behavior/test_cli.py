@@ -103,7 +103,8 @@ def test_predict_writes_every_standard_window_and_samples_as_told(tmp_path, caps
     root = need(DATA / "eth-ucy")
     common = ["--set", "data.scene=hotel", "--set", f"data.root={root}", *ETH_TINY]
     assert run(["train", "--out", str(tmp_path / "m"), "--config", "configs/behavior-eth-ucy.yaml", *common,
-                "--set", "diffusion.goal_pool=0", "--set", "model.goal_stage=diffusion"]) == 0  # pools need it
+                "--set", "diffusion.goal_pool=0", "--set", "model.goal_stage=diffusion",
+                "--set", "model.path_stage=diffusion"]) == 0  # pools need a goal denoiser
     outs = {}
     for pool in (0, 12):
         f = tmp_path / f"p{pool}.npz"
@@ -119,7 +120,7 @@ def test_predict_writes_every_standard_window_and_samples_as_told(tmp_path, caps
     ade = np.linalg.norm(z["samples"] - z["future"][:, None], axis=-1).mean(-1).min(1).mean()
     assert f"ADE {ade:.3f}" in capsys.readouterr().out
     assert not np.allclose(outs[12]["samples"], z["samples"])  # the pool was used
-    # the config as shipped: 20 goal hypotheses; K of them, never more
+    # the config as shipped: 20 path hypotheses; K of them, never more
     assert run(["train", "--out", str(tmp_path / "h"), "--config", "configs/behavior-eth-ucy.yaml", *common]) == 0
     f = tmp_path / "h.npz"
     assert run(["predict", "--scene", "hotel", "--k", "3", "--checkpoint", str(tmp_path / "h"), "--out", str(f),

@@ -13,7 +13,7 @@ from a2s_behavior.baselines import LocationPrior
 from a2s_behavior.config import BehaviorConfig, variant
 from a2s_behavior.encode import make_windows
 from a2s_behavior.evaluate import evaluate
-from a2s_behavior.model import _best_of
+from a2s_behavior.model import _best_of, _best_path
 from a2s_behavior.nets import MLP, GoalDenoiser
 from a2s_behavior.train import Batches, _trained_as, augment, load, optimizer, train, training_hash
 from a2s_slam.errors import A2SError
@@ -196,6 +196,50 @@ def test_goal_hypotheses_head_covers_both_goals_of_a_window_and_the_paths_follow
     tiny = BehaviorConfig.model_validate(TINY)  # a goal denoiser does not read it: its model is reused
     assert training_hash(tiny.model_copy(update={"model": tiny.model.model_copy(update={"goal_hypotheses": 6})})) \
         == training_hash(tiny)
+
+
+def test_best_path_picks_the_nearest_path_by_position_and_teaches_it_its_heading():
+    """Two hypotheses, one on the true path with the wrong heading, one 1 m off with the right heading:
+    the first wins (position decides), and the loss's gradient turns its heading, not the other's."""
+    F = 6
+    truth = torch.zeros(1, F, 5)
+    truth[..., 0] = torch.linspace(0.2, 1.2, F)
+    truth[..., 3] = 1.0  # facing +x
+    near, far = truth.clone(), truth.clone()
+    near[..., 3:] = torch.tensor([0.0, 1.0])  # facing +y: 90° off
+    far[..., 1] += 1.0
+    paths = torch.stack([near, far], 1).requires_grad_()
+    loss = _best_path(paths, truth, relax=0.0)
+    assert loss.item() == pytest.approx(2 ** 0.5)  # the winner's heading chord; its positions are exact
+    loss.backward()
+    assert paths.grad[0, 0, :, 3:].abs().sum() > 0 and paths.grad[0, 1].abs().sum() == 0
+
+
+def test_path_hypotheses_head_covers_both_paths_of_a_window(setup, tmp_path):
+    """One past, two futures (the second moved 1.5 m to the agent's left): with path_stage hypotheses
+    the head's paths cover both, whole paths and goals alike; it has no path denoiser, so a path to a
+    given goal is refused, and fewer than H paths are hypotheses it predicted (medoids)."""
+    _cfg, w, _, _ = setup
+    two = w.take(np.r_[0:4, 0:4])
+    two.path[4:, :, 1] += 1.5
+    with pytest.raises(ValueError, match="needs model.goal_stage hypotheses"):
+        BehaviorConfig.model_validate({**TINY, "model": {**TINY["model"], "path_stage": "hypotheses"}})
+    c = BehaviorConfig.model_validate({**TINY, "model": {**TINY["model"], "goal_stage": "hypotheses",
+                                                         "path_stage": "hypotheses", "goal_hypotheses": 4}})
+    model = train(c, two, tmp_path)
+    assert model.path_net is None
+    b = Batches(two, c.data.spec(), True)(np.arange(4))
+    s = model.sample(b, 4, torch.Generator().manual_seed(1))
+    assert torch.equal(s["path"][..., -1, :3], s["goal"])  # the goal is where the path ends
+    for truth in (two.path[:4], two.path[4:]):
+        err = (s["path"][..., :3] - torch.from_numpy(truth[:, None, :, :3])).norm(dim=-1).mean(-1)  # (4, 4) ADE
+        assert err.min(1).values.max() < 0.4
+    k2 = model.sample(b, 2, torch.Generator().manual_seed(1))["path"]
+    assert all(any(torch.equal(k2[i, j], s["path"][i, h]) for h in range(4)) for i in range(4) for j in range(2))
+    with pytest.raises(A2SError, match="cannot sample a path to a given goal"):
+        model.sample(b, 2, goal=torch.from_numpy(two.goal[:4]))
+    given = model.sample(b, 2, path=torch.from_numpy(two.path[:4]))["path"]  # a given path is kept
+    assert torch.allclose(given, torch.from_numpy(two.path[:4])[:, None].expand_as(given), atol=1e-5)
 
 
 @pytest.mark.parametrize("name", ["gaussian", "one_stage", "location_prior", "no_scene", "world_frame"])
