@@ -58,6 +58,11 @@ class ModelConfig(StrictModel):
         "diffusion", description="the hierarchical model's path stage: the path ControlUNet controlled by the goal "
         "(the reference's), or (with goal_stage hypotheses) the goal head predicting each hypothesis's whole path, "
         "its goal the path's end; the body stage is unchanged")
+    path_final_weight: float = Field(1.0, ge=0, description="path_stage hypotheses: the weight of a hypothesis's "
+                                     "final position error beside its mean one, in its cost (1: ADE + FDE)")
+    path_best_of: Literal["joint", "separate"] = Field(
+        "joint", description="path_stage hypotheses: one winner per window by ADE + w FDE (joint), or the ADE's "
+        "and the FDE's winners apart, as best-of-K scores them (separate: min ADE + w min FDE)")
     unet_base: int = Field(32, ge=8)
     unet_levels: int = Field(2, ge=1, le=4)
 

@@ -134,7 +134,9 @@ class BehaviorModel(nn.Module):
         cond = self.conditions(b)
         drop = self.cfg.diffusion.cond_drop
         if self.method == "hierarchical" and self.path_head:
-            out = {"path": _best_path(self.path_hypotheses(cond("goal")), batch["path"])}
+            m = self.cfg.model
+            out = {"path": _best_path(self.path_hypotheses(cond("goal")), batch["path"], final=m.path_final_weight,
+                                      separate=m.path_best_of == "separate")}
             if self.body_net is not None:
                 out["body"] = self.diffusion.loss(self.body_net, b["body"], drop_prob=drop, cond=cond("body"),
                                                   control=b["path"])
@@ -271,15 +273,24 @@ def _best_of(goals: torch.Tensor, goal: torch.Tensor, relax: float = 0.05) -> to
     return (1 - relax) * d.min(1).values.mean() + relax * d.mean()
 
 
-def _best_path(paths: torch.Tensor, path: torch.Tensor, relax: float = 0.05) -> torch.Tensor:
+def _best_path(paths: torch.Tensor, path: torch.Tensor, relax: float = 0.05, final: float = 1.0,
+               separate: bool = False) -> torch.Tensor:
     """The relaxed winner-takes-all loss of ``_best_of`` for whole-path hypotheses ``paths`` (B, H, F, 5)
-    against the true ``path`` (B, F, 5): a hypothesis's cost is its mean plus its final position error
-    (metres: the ADE and FDE that best-of-K scores) plus its mean heading error (the chord between the
-    (cos, sin) pairs, about radians), and the nearest in position is the winner."""
+    against the true ``path`` (B, F, 5). A hypothesis's cost is its mean plus ``final`` × its final
+    position error (metres: the ADE and FDE that best-of-K scores) plus its mean heading error (the
+    chord between the (cos, sin) pairs, about radians); the nearest in position is the winner. With
+    ``separate``, the hypothesis of least ADE (and its heading) and the one of least FDE win apart:
+    the loss is then the sum of the two best-of-K errors themselves."""
     pos = (paths[..., :3] - path[:, None, :, :3]).norm(dim=-1)  # (B, H, F)
-    cost = pos.mean(-1) + pos[..., -1] + (paths[..., 3:] - path[:, None, :, 3:]).norm(dim=-1).mean(-1)
-    win = (pos.mean(-1) + pos[..., -1]).argmin(1)
-    return (1 - relax) * cost[torch.arange(len(cost)), win].mean() + relax * cost.mean()
+    ade, fde = pos.mean(-1), pos[..., -1]
+    heading = (paths[..., 3:] - path[:, None, :, 3:]).norm(dim=-1).mean(-1)
+    rows = torch.arange(len(pos))
+    if separate:
+        a, f = ade.argmin(1), fde.argmin(1)
+        best = ade[rows, a] + heading[rows, a] + final * fde[rows, f]
+    else:
+        best = (ade + heading + final * fde)[rows, (ade + final * fde).argmin(1)]
+    return (1 - relax) * best.mean() + relax * (ade + heading + final * fde).mean()
 
 
 def _nll(out: torch.Tensor, x: torch.Tensor) -> torch.Tensor:

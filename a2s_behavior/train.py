@@ -156,13 +156,17 @@ SAMPLING_ONLY = {"eval": None,
 def training_hash(cfg: BehaviorConfig) -> str:
     """The hash of what training depends on: a checkpoint stays valid when only how it is sampled or
     evaluated changes (``SAMPLING_ONLY``), or a key that the trained stages do not read
-    (``model.goal_hypotheses`` under a goal denoiser)."""
+    (``model.goal_hypotheses`` under a goal denoiser, ``model.path_final_weight`` without a path head)."""
     tree = cfg.model_dump(mode="json")
     for section, keys in SAMPLING_ONLY.items():
         for k in keys or list(tree[section]):
             tree[section].pop(k)
-    if cfg.model.goal_stage != "hypotheses" or cfg.model.method != "hierarchical":
+    heads = cfg.model.method == "hierarchical" and cfg.model.goal_stage == "hypotheses"
+    if not heads:
         tree["model"].pop("goal_hypotheses")
+    if not (heads and cfg.model.path_stage == "hypotheses"):
+        tree["model"].pop("path_final_weight")
+        tree["model"].pop("path_best_of")
     return hashlib.sha256(json.dumps(tree, sort_keys=True).encode()).hexdigest()[:16]
 
 

@@ -34,6 +34,8 @@ model:
   goal_stage: diffusion  # or hypotheses: goal_hypotheses goals at once, best-of-K trained (docs/behavior.md)
   goal_hypotheses: 20
   path_stage: diffusion  # or hypotheses (with goal_stage hypotheses): the head predicts each hypothesis's whole path
+  path_final_weight: 1.0  # path_stage hypotheses: a hypothesis's cost is its ADE + this × its FDE
+  path_best_of: joint  # path_stage hypotheses: one winner by that cost, or separate: min ADE + w min FDE
   unet_base: 32
   unet_levels: 2
 diffusion:

@@ -194,8 +194,9 @@ def test_goal_hypotheses_head_covers_both_goals_of_a_window_and_the_paths_follow
     more = c.model_copy(update={"model": c.model.model_copy(update={"goal_hypotheses": 6})})
     assert training_hash(more) != training_hash(c)  # the head's size is trained
     tiny = BehaviorConfig.model_validate(TINY)  # a goal denoiser does not read it: its model is reused
-    assert training_hash(tiny.model_copy(update={"model": tiny.model.model_copy(update={"goal_hypotheses": 6})})) \
-        == training_hash(tiny)
+    for unread in ({"goal_hypotheses": 6}, {"path_final_weight": 3.0}, {"path_best_of": "separate"}):
+        assert training_hash(tiny.model_copy(update={"model": tiny.model.model_copy(update=unread)})) \
+            == training_hash(tiny)
 
 
 def test_best_path_picks_the_nearest_path_by_position_and_teaches_it_its_heading():
@@ -213,6 +214,17 @@ def test_best_path_picks_the_nearest_path_by_position_and_teaches_it_its_heading
     assert loss.item() == pytest.approx(2 ** 0.5)  # the winner's heading chord; its positions are exact
     loss.backward()
     assert paths.grad[0, 0, :, 3:].abs().sum() > 0 and paths.grad[0, 1].abs().sum() == 0
+    # ``final`` weighs the end: one hypothesis 0.2 m off throughout (ADE = FDE = 0.2), one exact but
+    # for its end, 0.3 m off (ADE 0.05, FDE 0.3); ADE + FDE prefers the second, ADE + 3 FDE the first
+    side, end = truth.clone(), truth.clone()
+    side[..., 1] += 0.2
+    end[:, -1, 1] += 0.3
+    both = torch.stack([side, end], 1)
+    assert _best_path(both, truth, relax=0.0).item() == pytest.approx(0.35, abs=1e-5)
+    assert _best_path(both, truth, relax=0.0, final=3.0).item() == pytest.approx(0.8, abs=1e-5)
+    # separate winners: the least ADE (the second, 0.05) plus the least FDE (the first, 0.2)
+    assert _best_path(both, truth, relax=0.0, separate=True).item() == pytest.approx(0.25, abs=1e-5)
+    assert _best_path(both, truth, relax=0.0, final=3.0, separate=True).item() == pytest.approx(0.65, abs=1e-5)
 
 
 def test_path_hypotheses_head_covers_both_paths_of_a_window(setup, tmp_path):
@@ -240,6 +252,8 @@ def test_path_hypotheses_head_covers_both_paths_of_a_window(setup, tmp_path):
         model.sample(b, 2, goal=torch.from_numpy(two.goal[:4]))
     given = model.sample(b, 2, path=torch.from_numpy(two.path[:4]))["path"]  # a given path is kept
     assert torch.allclose(given, torch.from_numpy(two.path[:4])[:, None].expand_as(given), atol=1e-5)
+    heavier = c.model_copy(update={"model": c.model.model_copy(update={"path_final_weight": 3.0})})
+    assert training_hash(heavier) != training_hash(c)  # the path head reads it
 
 
 @pytest.mark.parametrize("name", ["gaussian", "one_stage", "location_prior", "no_scene", "world_frame"])
