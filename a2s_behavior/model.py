@@ -133,20 +133,17 @@ class BehaviorModel(nn.Module):
         b = self.prepare(batch)
         cond = self.conditions(b)
         drop = self.cfg.diffusion.cond_drop
-        if self.method == "hierarchical" and self.path_head:
-            m = self.cfg.model
-            out = {"path": _best_path(self.path_hypotheses(cond("goal")), batch["path"], final=m.path_final_weight,
-                                      separate=m.path_best_of == "separate")}
-            if self.body_net is not None:
-                out["body"] = self.diffusion.loss(self.body_net, b["body"], drop_prob=drop, cond=cond("body"),
-                                                  control=b["path"])
-            return out
         if self.method == "hierarchical":
-            goal_ctl = b["goal"][:, None].expand(-1, self.future, -1)
-            out = {"goal": (_best_of(self.goal_hypotheses(cond("goal")), batch["goal"]) if self.hypotheses else
-                            self.diffusion.loss(self.goal_net, b["goal"], drop_prob=drop, cond=cond("goal"))),
-                   "path": self.diffusion.loss(self.path_net, b["path"], drop_prob=drop, cond=cond("path"),
-                                               control=goal_ctl)}
+            m = self.cfg.model
+            if self.path_head:
+                out = {"path": _best_path(self.path_hypotheses(cond("goal")), batch["path"],
+                                          final=m.path_final_weight, separate=m.path_best_of == "separate")}
+            else:
+                goal_ctl = b["goal"][:, None].expand(-1, self.future, -1)
+                out = {"goal": (_best_of(self.goal_hypotheses(cond("goal")), batch["goal"]) if self.hypotheses else
+                                self.diffusion.loss(self.goal_net, b["goal"], drop_prob=drop, cond=cond("goal"))),
+                       "path": self.diffusion.loss(self.path_net, b["path"], drop_prob=drop, cond=cond("path"),
+                                                   control=goal_ctl)}
             if self.body_net is not None:
                 out["body"] = self.diffusion.loss(self.body_net, b["body"], drop_prob=drop, cond=cond("body"),
                                                   control=b["path"])
@@ -229,9 +226,7 @@ class BehaviorModel(nn.Module):
         """K normalised paths of a path head for each of B windows (B * K, F, 5): its hypotheses, or for
         fewer, the hypothesis nearest each k-means centre of their positions (a medoid: a path the head
         predicted, headings included)."""
-        if k > self.hypotheses:
-            raise A2SError(f"this model predicts model.goal_hypotheses = {self.hypotheses} paths per window: it "
-                           f"cannot give K = {k} (ask for at most {self.hypotheses}, or train with more)")
+        self._at_most_hypotheses(k, "paths")
         paths = self.path_hypotheses(cond("goal", 1))  # (B, H, F, 5)
         if k < self.hypotheses:
             flat = paths[..., :3].flatten(2)
@@ -240,15 +235,18 @@ class BehaviorModel(nn.Module):
             paths = paths[torch.arange(B)[:, None], nearest]
         return self.norm["path"](paths).reshape(B * k, self.future, 5)
 
+    def _at_most_hypotheses(self, k: int, what: str) -> None:
+        if k > self.hypotheses:
+            raise A2SError(f"this model predicts model.goal_hypotheses = {self.hypotheses} {what} per window: it "
+                           f"cannot give K = {k} (ask for at most {self.hypotheses}, or train with more)")
+
     def _goals(self, cond, B: int, k: int, opts: dict, generator) -> torch.Tensor:
         """K normalised goals for each of B windows (B * K, 3), ω from ``cond`` (``conditions``):
         sampled, or the k-means centres (in metres) of a pool of ``diffusion.goal_pool`` samples; with a
         hypotheses head, its hypotheses (or the k-means centres of them, for fewer)."""
         d = self.cfg.diffusion
         if self.hypotheses:
-            if k > self.hypotheses:
-                raise A2SError(f"this model predicts model.goal_hypotheses = {self.hypotheses} goals per window: it "
-                               f"cannot give K = {k} (ask for at most {self.hypotheses}, or train with more)")
+            self._at_most_hypotheses(k, "goals")
             goals = self.goal_hypotheses(cond("goal", 1))
             if k < self.hypotheses:
                 goals = kmeans(goals, k, generator=generator)
@@ -284,13 +282,13 @@ def _best_path(paths: torch.Tensor, path: torch.Tensor, relax: float = 0.05, fin
     pos = (paths[..., :3] - path[:, None, :, :3]).norm(dim=-1)  # (B, H, F)
     ade, fde = pos.mean(-1), pos[..., -1]
     heading = (paths[..., 3:] - path[:, None, :, 3:]).norm(dim=-1).mean(-1)
-    rows = torch.arange(len(pos))
+    rows, cost = torch.arange(len(pos)), ade + heading + final * fde
     if separate:
         a, f = ade.argmin(1), fde.argmin(1)
         best = ade[rows, a] + heading[rows, a] + final * fde[rows, f]
     else:
-        best = (ade + heading + final * fde)[rows, (ade + final * fde).argmin(1)]
-    return (1 - relax) * best.mean() + relax * (ade + heading + final * fde).mean()
+        best = cost[rows, (ade + final * fde).argmin(1)]
+    return (1 - relax) * best.mean() + relax * cost.mean()
 
 
 def _nll(out: torch.Tensor, x: torch.Tensor) -> torch.Tensor:

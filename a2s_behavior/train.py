@@ -156,7 +156,8 @@ SAMPLING_ONLY = {"eval": None,
 def training_hash(cfg: BehaviorConfig) -> str:
     """The hash of what training depends on: a checkpoint stays valid when only how it is sampled or
     evaluated changes (``SAMPLING_ONLY``), or a key that the trained stages do not read
-    (``model.goal_hypotheses`` under a goal denoiser, ``model.path_final_weight`` without a path head)."""
+    (``model.goal_hypotheses`` under a goal denoiser, ``path_final_weight`` and ``path_best_of`` without a
+    path head)."""
     tree = cfg.model_dump(mode="json")
     for section, keys in SAMPLING_ONLY.items():
         for k in keys or list(tree[section]):
