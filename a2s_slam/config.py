@@ -6,6 +6,7 @@ resolved config (``dump``) so it can be repeated exactly.
 
 from __future__ import annotations
 
+import copy
 import hashlib
 from pathlib import Path
 from typing import TypeVar
@@ -70,6 +71,15 @@ def _explain(e: ValidationError, model: type[BaseModel], origin_of) -> str:
     return "\n".join(lines)
 
 
+def _sections(tree: dict, prefix: str = "") -> set[str]:
+    """The dotted names of the sections (mappings) in a loaded YAML tree."""
+    out = set()
+    for k, v in tree.items():
+        if isinstance(v, dict):
+            out |= {prefix + str(k)} | _sections(v, f"{prefix}{k}.")
+    return out
+
+
 def load_config(model: type[M], path: str | Path | None = None, overrides: list[str] = ()) -> M:
     """Defaults of ``model``, then the YAML file, then each ``--set`` override, validated strictly."""
     tree: dict = {}
@@ -85,18 +95,24 @@ def load_config(model: type[M], path: str | Path | None = None, overrides: list[
         if loaded is not None and not isinstance(loaded, dict):
             raise ConfigError(f"{path}: expected a mapping of keys to values at the top level")
         tree = loaded or {}
+    file_tree = copy.deepcopy(tree)
     for text in overrides:
         key, value = parse_override(text)
         _set(tree, key, value, f"--set {text}")
         origin[key] = f"--set {text}"
 
     def origin_of(key: str) -> str:
-        """Who set ``key``: the override that set it or a key inside it (an unknown section is reported
-        by its name alone), else the file."""
-        for k, where in origin.items():
-            if k == key or k.startswith(key + ".") or key.startswith(k + "."):
-                return where
-        return str(path) if path is not None else "config"
+        """Who set ``key``: the last override that set it or a section holding it; for a section (an
+        unknown one, or one a validator rejects as a whole), every override inside it and the file if
+        the file sets keys in it; else the file."""
+        setters = [where for k, where in origin.items() if k == key or key.startswith(k + ".")]
+        if setters:
+            return setters[-1]
+        inside = [where for k, where in origin.items() if not key or k.startswith(key + ".")]
+        in_file = key in _sections(file_tree) if key else bool(file_tree)  # no key: the whole config
+        if path is not None and (not inside or in_file):
+            inside.append(str(path))
+        return ", ".join(inside) if inside else "config"
 
     try:
         return model.model_validate(tree)

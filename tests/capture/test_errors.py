@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from pydantic import model_validator
 from support import write_png16
 
 from a2s_slam.capture import open_capture
@@ -108,6 +109,37 @@ def test_config_unknown_key_names_key_and_file(tmp_path):
         load_config(Outer, None, ["fps"])
     with pytest.raises(ConfigError, match="config file not found"):
         load_config(Outer, tmp_path / "nope.yaml")
+
+
+class Window(StrictModel):
+    past: int = 8
+    future: int = 12
+
+    @model_validator(mode="after")
+    def _longer_future(self):
+        if self.future <= self.past:
+            raise ValueError("future must be longer than past")
+        return self
+
+
+class Windowed(StrictModel):
+    name: str = "x"
+    window: Window = Window()
+
+
+def test_a_rejected_section_names_everyone_who_set_keys_in_it(tmp_path):
+    """A validator of a whole section is blamed on every override in it and the file if it set keys
+    there, not on one of them (it was the first override in the section)."""
+    f = tmp_path / "run.yaml"
+    f.write_text("window:\n  past: 10\n")
+    with pytest.raises(ConfigError, match=r"^--set window.future=9, --set window.past=11, .*run.yaml: 'window': "
+                                          r"Value error, future must be longer"):
+        load_config(Windowed, f, ["window.future=9", "window.past=11", "name=y"])
+    f.write_text("name: z\n")  # the file sets nothing in the section: only the override is named
+    with pytest.raises(ConfigError, match=r"^--set window.future=3: 'window': Value error"):
+        load_config(Windowed, f, ["window.future=3"])
+    with pytest.raises(ConfigError, match=r"^--set window.future=9\.5: 'window.future'"):  # a leaf: who set it
+        load_config(Windowed, f, ["window.future=9.5"])
 
 
 def test_shipped_ingest_config_is_the_default():

@@ -102,6 +102,13 @@ def placed(loc, frames):
 # days' views mostly of wall and floor) neither head places other days' frames reliably closer than
 # the constant guess, so the test does not claim it (an earlier version did, at 0.8, and passed or
 # failed by the CPU's floating-point rounding).
+# Measured again on 2026-12-21 on an AMD EPYC without bf16 (so float32; 1 thread; seeds 0-3): held-out
+# 0.22-0.47 in translation and 0.11-0.32 in rotation; the absolute head's other days 0.45-0.56 in
+# rotation; the depth fit 3-9 frames placed at 0.09-0.21 / 0.05-0.08. Cheaper budgets lose these
+# margins at one of the first seeds tried: 20 epochs put the absolute head's seed 1 at 0.64 in
+# translation; the depth fit placed 0 or 1 frames with 20 or 30 epochs (seed 0 or 1), 20 epochs at lr
+# 3e-3 (seed 0), 200 renders (seed 1), head width 64 (each of seeds 0-3) and 96-px images (seed 0). This test
+# is the largest part of `make test`, and its training is what it tests, so it keeps this budget.
 @pytest.mark.parametrize("model", ["absolute", "coordinates"])
 def test_tiny_localizer_beats_a_constant_prediction(tiny, model):
     walk, held, others, localizer = tiny
