@@ -6,7 +6,6 @@ resolved config (``dump``) so it can be repeated exactly.
 
 from __future__ import annotations
 
-import copy
 import hashlib
 from pathlib import Path
 from typing import TypeVar
@@ -95,7 +94,7 @@ def load_config(model: type[M], path: str | Path | None = None, overrides: list[
         if loaded is not None and not isinstance(loaded, dict):
             raise ConfigError(f"{path}: expected a mapping of keys to values at the top level")
         tree = loaded or {}
-    file_tree = copy.deepcopy(tree)
+    file_sections = _sections(tree) | ({""} if tree else set())  # "": the whole config, if the file sets any key
     for text in overrides:
         key, value = parse_override(text)
         _set(tree, key, value, f"--set {text}")
@@ -109,8 +108,7 @@ def load_config(model: type[M], path: str | Path | None = None, overrides: list[
         if setters:
             return setters[-1]
         inside = [where for k, where in origin.items() if not key or k.startswith(key + ".")]
-        in_file = key in _sections(file_tree) if key else bool(file_tree)  # no key: the whole config
-        if path is not None and (not inside or in_file):
+        if path is not None and (not inside or key in file_sections):
             inside.append(str(path))
         return ", ".join(inside) if inside else "config"
 
