@@ -36,6 +36,7 @@ import open3d as o3d
 import poselib
 import torch
 import torch.nn.functional as F
+from pydantic import model_validator
 from torch import nn
 
 from a2s_slam.config import StrictModel, config_hash
@@ -81,6 +82,10 @@ class LocalizerConfig(StrictModel):
     head_width: int = 128  # coordinates model: channels of its convolutions (its 1x1 layers: twice this)
     epochs: int = 20
     batch_size: int = 32
+    # coordinates model: each training step sees one random window of this many cells (rows, columns;
+    # at most the map) of its views' feature maps instead of the whole map (24 x 32 at width 256): as
+    # many steps, each cheaper; None = the whole map
+    train_window: tuple[int, int] | None = (16, 24)
     lr: float = 1e-3  # AdamW, one-cycle
     weight_decay: float = 1e-4
     # at the localizer's size (a feature cell is 8 px); 10 chosen on a validation split (BENCHMARKS.md)
@@ -100,6 +105,12 @@ class LocalizerConfig(StrictModel):
     torch_threads: int = 2
     prior_sigma_floor_m: float = 0.05  # a prior's std dev is at least this ...
     prior_sigma_floor_deg: float = 2.0  # ... and this, however certain the localizer is
+
+    @model_validator(mode="after")
+    def _window_of_cells(self):
+        if self.train_window is not None and min(self.train_window) < 1:
+            raise ValueError(f"train_window {list(self.train_window)}: at least one cell each way (or null)")
+        return self
 
     def training_hash(self) -> str:
         """What a trained localizer is cached under: every field but ``NOT_TRAINED`` (each counts at
@@ -402,13 +413,16 @@ def train_localizer(frames: list, up: np.ndarray, config: LocalizerConfig) -> Lo
     batches = (len(images) + config.batch_size - 1) // config.batch_size
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=config.lr, total_steps=config.epochs * batches)
     gen = torch.Generator().manual_seed(config.seed)
+    window = config.train_window if config.model == "coordinates" else None  # the absolute model: whole maps
     t1 = time.perf_counter()
     with progress() as bar:
         task = bar.add_task("training the localizer", total=config.epochs)
         for _ in range(config.epochs):
             head.train()
             for idx in torch.randperm(len(images), generator=gen).split(config.batch_size):
-                loss = step(head, feats[idx].float().contiguous(memory_format=torch.channels_last), idx, gen)
+                rows, cols = _window(feats.shape[2:], window, gen)
+                f = feats[idx][:, :, rows, cols].float().contiguous(memory_format=torch.channels_last)
+                loss = step(head, f, idx, gen, (rows, cols))
                 opt.zero_grad()
                 loss.backward()
                 opt.step()
@@ -431,11 +445,21 @@ def train_localizer(frames: list, up: np.ndarray, config: LocalizerConfig) -> Lo
     return loc
 
 
+def _window(shape, window: tuple[int, int] | None, gen: torch.Generator) -> tuple[slice, slice]:
+    """A random window of ``window`` cells (each way at most the map) in a map of ``shape`` (rows,
+    columns); the whole map if None."""
+    if window is None:
+        return slice(None), slice(None)
+    (H, W), (h, w) = shape, (min(window[0], shape[0]), min(window[1], shape[1]))
+    y0, x0 = (int(torch.randint(0, n - m + 1, (1,), generator=gen)) for n, m in ((H, h), (W, w)))
+    return slice(y0, y0 + h), slice(x0, x0 + w)
+
+
 def _coordinate_step(coords: np.ndarray, centre: np.ndarray, scale: float):
     target = torch.from_numpy((coords - centre) / scale).float()
 
-    def step(head, f, idx, gen):
-        pred, y = head(f), target[idx]
+    def step(head, f, idx, gen, window):
+        pred, y = head(f), target[idx][:, window[0], window[1]]
         ok = torch.isfinite(y).all(-1)
         return (pred[ok] - y[ok]).norm(dim=-1).mean() * scale  # mean distance in metres (DSAC*'s init loss)
     return step
@@ -445,7 +469,7 @@ def _pose_step(poses: np.ndarray, centre: np.ndarray, scale: float, config: Loca
     R_true = torch.from_numpy(poses[:, :3, :3]).float()
     t_true = torch.from_numpy((poses[:, :3, 3] - centre) / scale).float()
 
-    def step(head, f, idx, gen):
+    def step(head, f, idx, gen, window):
         f = f * (torch.rand(f.shape[0], 1, *f.shape[2:], generator=gen) > config.cell_dropout)
         R, t, lr, lt = head(f)
         e_rot, e_trans = geodesic(R, R_true[idx]), (t - t_true[idx]).norm(dim=1)

@@ -96,6 +96,7 @@ localizer:
   head_width: 128
   epochs: 20
   batch_size: 32
+  train_window: [16, 24]  # coordinates model: each step trains on a random window of this many cells
   lr: 0.001
   weight_decay: 0.0001
   pnp_reprojection_px: 10.0

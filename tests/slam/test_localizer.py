@@ -8,6 +8,8 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 import pytest
+import torch
+from pydantic import ValidationError
 from support import assert_same_localizer
 
 from a2s_slam.capture import open_capture
@@ -17,6 +19,7 @@ from a2s_slam.geometry import rotation_angle, scale_intrinsics
 from a2s_slam.localizer import (
     Localizer,
     LocalizerConfig,
+    _window,
     kabsch,
     pose_from_depth_coordinates,
     rigid_covariance,
@@ -35,6 +38,7 @@ from a2s_slam.pointcloud import transform
 from a2s_slam.synth.generate import generate
 from a2s_slam.synth.presets import get_preset
 
+# 128-px images: maps of 12 x 16 cells, within the default train_window, so trained whole (as measured below)
 TINY = LocalizerConfig(width=128, renders=400, calibration_renders=0, epochs=40, copies=2)
 
 
@@ -155,6 +159,40 @@ def test_a_trained_localizer_is_cached_under_what_changes_its_training():
     assert resolved in ("float32", "bfloat16")
     assert base.model_copy(update={"precision": resolved}).training_hash() == base.training_hash()
     assert LocalizerConfig(precision="float32").training_hash() != LocalizerConfig(precision="bfloat16").training_hash()
+
+
+def test_a_training_window_is_a_random_part_of_the_map_at_most_its_size():
+    gen = torch.Generator().manual_seed(0)
+    starts = set()
+    for _ in range(200):
+        rows, cols = _window((24, 32), (16, 24), gen)
+        assert (rows.stop - rows.start, cols.stop - cols.start) == (16, 24)
+        assert 0 <= rows.start and rows.stop <= 24 and 0 <= cols.start and cols.stop <= 32
+        starts.add((rows.start, cols.start))
+    assert len(starts) > 50 and {a for a, _ in starts} == {b for _, b in starts} == set(range(9))  # of 9 x 9
+    assert _window((12, 16), (16, 24), gen) == (slice(0, 12), slice(0, 16))  # a smaller map: all of it
+    assert _window((24, 32), None, gen) == (slice(None), slice(None))
+    with pytest.raises(ValidationError, match="at least one cell"):
+        LocalizerConfig(train_window=(0, 8))
+    hashes = {LocalizerConfig(train_window=w).training_hash() for w in [(12, 16), (16, 24), None]}
+    assert len(hashes) == 3
+
+
+def test_training_steps_see_windows_of_the_maps_and_predictions_whole_ones(tiny, monkeypatch):
+    import a2s_slam.localizer as localizer
+    walk, _, others, _ = tiny
+    shapes, make = [], localizer.make_head
+
+    def spied(config, channels):
+        head = make(config, channels)
+        head.register_forward_pre_hook(lambda module, args: shapes.append((module.training, tuple(args[0].shape[2:]))))
+        return head
+    monkeypatch.setattr(localizer, "make_head", spied)
+    config = LocalizerConfig(width=256, renders=8, calibration_renders=0, epochs=2, copies=1, batch_size=8)
+    loc = train_localizer(walk[:16], np.array([0.0, 0.0, 1.0]), config)  # 256 x 192 px: maps of 24 x 32 cells
+    loc.predict([f[0] for f in others[:2]], [f[3] for f in others[:2]])
+    assert {s for training, s in shapes if training} == {(16, 24)}
+    assert {s for training, s in shapes if not training} == {(24, 32)}
 
 
 def test_scan_renders_see_the_walkthrough_depth(tiny):
