@@ -84,7 +84,8 @@ def add_false_loops(graph: PoseGraph, fraction: float, extent: np.ndarray, seed:
         q = rng.normal(size=4)
         T = pose_from_quat_trans(q / np.linalg.norm(q), rng.uniform(-extent / 2, extent / 2))
         info = loops[rng.integers(len(loops))].information
-        ids.append(graph.add_edge(Edge(int(keys[a]), int(keys[b]), T, info, kind="false", robust=True)))
+        # the file's loops' kind: nothing but its geometry tells a false loop apart
+        ids.append(graph.add_edge(Edge(int(keys[a]), int(keys[b]), T, info, kind="loop", robust=True)))
     return ids
 
 
