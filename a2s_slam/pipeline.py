@@ -33,7 +33,7 @@ from a2s_slam.log import log, progress
 from a2s_slam.loops import Keyframe, LoopConfig, Verification, candidates, verify
 from a2s_slam.odometry import Odometry, OdometryConfig, OdometryEdge, frame_points, run_odometry
 from a2s_slam.pointcloud import transform
-from a2s_slam.registration_store import VideoRegistration, load_registration, save_registration
+from a2s_slam.registration_store import CACHE, VideoRegistration, load_registration, save_registration
 from a2s_slam.seeding import Seeds, cached_localizer, seed_videos
 
 KEY_STRIDE = 1_000_000  # graph key = video number * KEY_STRIDE + frame index
@@ -187,7 +187,7 @@ def graph_in_scene_frame(graph: PoseGraph, result, T_scene_world: np.ndarray) ->
 
 # ---- per-video steps ------------------------------------------------------------------------------
 def _cache_name(kind: str, video: StoredVideo, config: StrictModel) -> str:
-    return f"registration/cache/{kind}-{video.name}-{video.version[:12]}-{config_hash(config)}.npz"
+    return f"{CACHE}/{kind}-{video.name}-{video.version[:12]}-{config_hash(config)}.npz"
 
 
 def _save_npz(ws: Workspace, rel: str, **arrays) -> None:
@@ -224,7 +224,7 @@ def cached_keyframes(ws, video, odometry: Odometry, number: int, config: Registe
     rel = _cache_name("features", video, config.features)
     cached = ws.read_cache(rel, _npz, {})
     with_dense = config.featuremetric.enabled
-    dense_rel = f"registration/cache/dense-{video.name}-{video.version[:12]}-{cache_tag(config.featuremetric)}.npz" \
+    dense_rel = f"{CACHE}/dense-{video.name}-{video.version[:12]}-{cache_tag(config.featuremetric)}.npz" \
         if with_dense else None
     maps = ws.read_cache(dense_rel, _npz, {}) if with_dense else {}
     out, new, maps_added = [], {}, False
@@ -285,7 +285,7 @@ def verify_pairs(ws: Workspace, pairs, by_key, config: RegisterConfig, T_world: 
     """Verify each candidate pair, reusing earlier sessions' verdicts for the same frames and config. A
     pair with a keyframe the localizer placed (``seeded``) gets the relative pose of ``T_world`` as the
     ICP start for when its features fail (its verdict is cached under that start)."""
-    rel = f"registration/cache/verified-{verification_hash(config)}-{config_hash(config.features)}.json"
+    rel = f"{CACHE}/verified-{verification_hash(config)}-{config_hash(config.features)}.json"
     cache = ws.read_cache(rel, _json, {})
     out = []
     # an interrupted session keeps the verdicts it reached
@@ -321,7 +321,7 @@ def featuremetric_edges(ws: Workspace, checks: list[Verification], by_key,
     fm = config.featuremetric
     if not fm.enabled:
         return {}
-    rel = (f"registration/cache/featuremetric-{fm.refinement_hash()}-{verification_hash(config)}-"
+    rel = (f"{CACHE}/featuremetric-{fm.refinement_hash()}-{verification_hash(config)}-"
            f"{config_hash(config.features)}.json")
     cache = ws.read_cache(rel, _json, {})
     out = {}

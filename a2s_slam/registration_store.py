@@ -24,10 +24,14 @@ from pathlib import Path
 
 import numpy as np
 
+from a2s_slam import __version__
 from a2s_slam.capture.workspace import Workspace
 from a2s_slam.errors import A2SError
 
 ROOT = "registration"
+# Step caches (odometry, features, verdicts, refinements, the localizer), by the code that wrote them: an
+# older version's folder is never read again and can be deleted.
+CACHE = f"{ROOT}/cache/{__version__}"
 
 
 @dataclass

@@ -21,6 +21,7 @@ from a2s_slam.geometry import rotation_angle
 from a2s_slam.localizer import Localizer, LocalizerConfig, Prediction, train_localizer
 from a2s_slam.log import log, progress
 from a2s_slam.pointcloud import transform
+from a2s_slam.registration_store import CACHE
 
 
 def walkthrough_frames(walk, config: LocalizerConfig) -> list[tuple]:
@@ -51,7 +52,7 @@ def cached_localizer(ws, walk, config) -> Localizer:
     where it is not the default, since the floor orients the sampled cameras; ``use_depth`` and the
     prior floors are not part of the key: see ``LocalizerConfig.training_hash``)."""
     floor = "" if config.floor == FloorConfig() else f"-floor{config_hash(config.floor)}"
-    rel = (f"registration/cache/localizer-{walk.name}-{walk.version[:12]}-{config.localizer.training_hash()}-"
+    rel = (f"{CACHE}/localizer-{walk.name}-{walk.version[:12]}-{config.localizer.training_hash()}-"
            f"{config_hash(config.odometry)}{floor}.pt")
     if (loc := ws.read_cache(rel, lambda path: Localizer.from_bytes(path.read_bytes()))) is not None:
         loc.config = config.localizer

@@ -12,6 +12,7 @@ from a2s_slam import pipeline
 from a2s_slam.capture.workspace import Workspace
 from a2s_slam.loops import LoopConfig, Verification
 from a2s_slam.pipeline import KEY_STRIDE, Placement, RegisterConfig, initial_placement, verify_pairs, video_states
+from a2s_slam.registration_store import CACHE
 from a2s_slam.seeding import Seeds
 
 
@@ -71,7 +72,7 @@ def test_verdicts_reached_before_an_interrupt_are_kept(tmp_path, monkeypatch):
             verify_pairs(ws, pairs, by_key, RegisterConfig())
         except KeyboardInterrupt:
             pass
-        [cache] = (ws.path / "registration" / "cache").glob("verified-*.json")
+        [cache] = (ws.path / CACHE).glob("verified-*.json")
         assert len(json.loads(cache.read_text())) == 3
         calls.clear()  # the next session verifies only the two pairs left
         monkeypatch.setattr(pipeline, "verify", lambda ka, kb, config, T_seed=None: (
@@ -89,7 +90,7 @@ def test_an_unreadable_cache_is_computed_again_with_a_warning(tmp_path, monkeypa
     ws = Workspace(tmp_path / "ws", create=True)
     with ws.writing():
         verify_pairs(ws, [(0, KEY_STRIDE, "retrieval")], by_key, RegisterConfig())
-        [cache] = (ws.path / "registration" / "cache").glob("verified-*.json")
+        [cache] = (ws.path / CACHE).glob("verified-*.json")
         cache.write_text(cache.read_text()[:10])
         assert len(verify_pairs(ws, [(0, KEY_STRIDE, "retrieval")], by_key, RegisterConfig())) == 1
     assert str(cache) in caplog.text and "unreadable cache" in caplog.text
