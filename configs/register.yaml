@@ -17,6 +17,7 @@ odometry:
   keyframe_overlap_voxel: 0.1
   point_sigma: 0.02
   effective_points: 3.0
+  information: point
   refine_edges: true
   refine_voxels:
   - 0.02
@@ -53,6 +54,7 @@ loops:
   max_icp_correction_deg: 20.0
   point_sigma: 0.02
   effective_points: 100.0
+  information: point
   placement_tolerance_m: 0.15
   placement_tolerance_deg: 5.0
   min_placement_support: 2

@@ -128,9 +128,23 @@ def gtsam_rot(w) -> np.ndarray:
 def test_shipped_register_config_is_the_default():
     from pathlib import Path
 
+    import yaml
+    from pydantic import BaseModel
+
     from a2s_slam.config import load_config
     shipped = Path(__file__).resolve().parents[2] / "configs" / "register.yaml"
     assert load_config(RegisterConfig, shipped) == RegisterConfig()
+
+    def keys(model: BaseModel, prefix=""):  # every key of a config, nested sections as "a.b"
+        for name in type(model).model_fields:
+            value = getattr(model, name)
+            yield from keys(value, f"{prefix}{name}.") if isinstance(value, BaseModel) else [prefix + name]
+
+    def written(tree: dict, prefix=""):
+        for name, value in tree.items():
+            yield from written(value, f"{prefix}{name}.") if isinstance(value, dict) else [prefix + name]
+    # every key is written out (docs/registration.md says so), none left to the defaults
+    assert sorted(written(yaml.safe_load(shipped.read_text()))) == sorted(keys(RegisterConfig()))
 
 
 def test_adding_a_video_later_equals_registering_all_at_once(registered, tmp_path):
