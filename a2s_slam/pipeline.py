@@ -33,7 +33,13 @@ from a2s_slam.log import log, progress
 from a2s_slam.loops import Keyframe, LoopConfig, Verification, candidates, verify
 from a2s_slam.odometry import Odometry, OdometryConfig, OdometryEdge, frame_points, run_odometry
 from a2s_slam.pointcloud import transform
-from a2s_slam.registration_store import CACHE, VideoRegistration, load_registration, save_registration
+from a2s_slam.registration_store import (
+    CACHE,
+    VideoRegistration,
+    load_registration,
+    other_versions_caches,
+    save_registration,
+)
 from a2s_slam.seeding import Seeds, cached_localizer, seed_videos
 
 KEY_STRIDE = 1_000_000  # graph key = video number * KEY_STRIDE + frame index
@@ -76,6 +82,7 @@ def register(ws: Workspace, config: RegisterConfig) -> dict:
     if walkthrough not in names:
         raise A2SError(f"walkthrough '{walkthrough}' is not an ingested video (videos: {', '.join(names)})")
     check_dense_backends(config)
+    other_versions_caches(ws)
     timings: dict[str, float] = {}
     with ws.writing():
         ws.mark_dead_runs()

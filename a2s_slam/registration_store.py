@@ -27,11 +27,24 @@ import numpy as np
 from a2s_slam import __version__
 from a2s_slam.capture.workspace import Workspace
 from a2s_slam.errors import A2SError
+from a2s_slam.log import log
 
 ROOT = "registration"
 # Step caches (odometry, features, verdicts, refinements, the localizer), by the code that wrote them: an
 # older version's folder is never read again and can be deleted.
 CACHE = f"{ROOT}/cache/{__version__}"
+
+
+def other_versions_caches(ws: Workspace) -> list[Path]:
+    """What ``WS/registration/cache/`` holds besides this version's folder (never read again); logged
+    with its size, so that a user can free the space."""
+    current = ws.path / CACHE
+    old = sorted(p for p in (ws.path / ROOT / "cache").glob("*") if p != current)
+    if old:
+        size = sum(f.stat().st_size for p in old for f in ([p] if p.is_file() else p.rglob("*")) if f.is_file())
+        log.info(f"{ws.path / ROOT / 'cache'}: {len(old)} entries ({size / 2**20:.0f} MiB) from other versions of "
+                 f"a2s are not read by this one ({__version__}); delete them to free the space")
+    return old
 
 
 @dataclass

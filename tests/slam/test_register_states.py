@@ -8,7 +8,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from a2s_slam import pipeline
+from a2s_slam import pipeline, registration_store
 from a2s_slam.capture.workspace import Workspace
 from a2s_slam.loops import LoopConfig, Verification
 from a2s_slam.pipeline import KEY_STRIDE, Placement, RegisterConfig, initial_placement, verify_pairs, video_states
@@ -95,6 +95,31 @@ def test_an_unreadable_cache_is_computed_again_with_a_warning(tmp_path, monkeypa
         assert len(verify_pairs(ws, [(0, KEY_STRIDE, "retrieval")], by_key, RegisterConfig())) == 1
     assert str(cache) in caplog.text and "unreadable cache" in caplog.text
     assert len(json.loads(cache.read_text())) == 1  # rewritten whole
+
+
+def test_another_versions_caches_are_not_read_and_are_reported(tmp_path, monkeypatch, caplog):
+    """Verdicts cached by one version of the code are computed again by the next (its CACHE folder), and
+    register's start names the old entries with their size, so that a user can delete them."""
+    calls = []
+    monkeypatch.setattr(pipeline, "verify", lambda ka, kb, config, T_seed=None: (
+        calls.append(ka.index) or Verification(ka.key, kb.key, False, "x")))
+    A, B = _track("A", 0, 2), _track("B", 1, 2)
+    A.version, B.version = "a" * 64, "b" * 64
+    by_key = {kf.key: (t, kf) for t in (A, B) for kf in t.keyframes}
+    ws = Workspace(tmp_path / "ws", create=True)
+    with ws.writing():
+        verify_pairs(ws, [(0, KEY_STRIDE, "retrieval")], by_key, RegisterConfig())
+        verify_pairs(ws, [(0, KEY_STRIDE, "retrieval")], by_key, RegisterConfig())
+        assert calls == [0]  # the same version reads its cache
+        (ws.path / "registration" / "cache" / "stray-0.1.0-file.npz").write_bytes(b"x" * 2048)
+        monkeypatch.setattr(pipeline, "CACHE", "registration/cache/9.9.9")  # as after a version bump
+        verify_pairs(ws, [(0, KEY_STRIDE, "retrieval")], by_key, RegisterConfig())
+        assert calls == [0, 0]
+    monkeypatch.setattr(registration_store, "CACHE", "registration/cache/9.9.9")
+    caplog.set_level("INFO")
+    old = registration_store.other_versions_caches(ws)
+    assert [p.name for p in old] == [CACHE.split("/")[-1], "stray-0.1.0-file.npz"]
+    assert "2 entries" in caplog.text and "delete them" in caplog.text
 
 
 def test_a_featuremetric_refinement_is_cached_under_the_pose_it_started_from(tmp_path, monkeypatch):
