@@ -23,6 +23,13 @@ def _track(name: str, number: int, n: int = 2) -> SimpleNamespace:
                            keyframes=[SimpleNamespace(key=number * KEY_STRIDE + i, index=i) for i in range(n)])
 
 
+def _versioned_pair(tmp_path, n: int):
+    """Two videos of ``n`` keyframes with versions, by graph key, and an empty workspace."""
+    A, B = _track("A", 0, n), _track("B", 1, n)
+    A.version, B.version = "a" * 64, "b" * 64
+    return {kf.key: (t, kf) for t in (A, B) for kf in t.keyframes}, Workspace(tmp_path / "ws", create=True)
+
+
 def _loop(a: int, b: int) -> Verification:
     return Verification(a, b, True, "", np.eye(4), np.eye(6))
 
@@ -62,11 +69,8 @@ def test_verdicts_reached_before_an_interrupt_are_kept(tmp_path, monkeypatch):
         calls.append((ka.index, kb.index))
         return Verification(ka.key, kb.key, False, "too few matches")
     monkeypatch.setattr(pipeline, "verify", verify)
-    A, B = _track("A", 0, 5), _track("B", 1, 5)
-    A.version, B.version = "a" * 64, "b" * 64
-    by_key = {kf.key: (t, kf) for t in (A, B) for kf in t.keyframes}
+    by_key, ws = _versioned_pair(tmp_path, 5)
     pairs = [(i, KEY_STRIDE + i, "retrieval") for i in range(5)]
-    ws = Workspace(tmp_path / "ws", create=True)
     with ws.writing():
         try:
             verify_pairs(ws, pairs, by_key, RegisterConfig())
@@ -84,10 +88,7 @@ def test_an_unreadable_cache_is_computed_again_with_a_warning(tmp_path, monkeypa
     """A truncated cache file (a full disk, a killed copy) is a miss that names the file, not a traceback."""
     monkeypatch.setattr(pipeline, "verify",
                         lambda ka, kb, config, T_seed=None: Verification(ka.key, kb.key, False, "x"))
-    A, B = _track("A", 0, 2), _track("B", 1, 2)
-    A.version, B.version = "a" * 64, "b" * 64
-    by_key = {kf.key: (t, kf) for t in (A, B) for kf in t.keyframes}
-    ws = Workspace(tmp_path / "ws", create=True)
+    by_key, ws = _versioned_pair(tmp_path, 2)
     with ws.writing():
         verify_pairs(ws, [(0, KEY_STRIDE, "retrieval")], by_key, RegisterConfig())
         [cache] = (ws.path / CACHE).glob("verified-*.json")
@@ -103,10 +104,7 @@ def test_another_versions_caches_are_not_read_and_are_reported(tmp_path, monkeyp
     calls = []
     monkeypatch.setattr(pipeline, "verify", lambda ka, kb, config, T_seed=None: (
         calls.append(ka.index) or Verification(ka.key, kb.key, False, "x")))
-    A, B = _track("A", 0, 2), _track("B", 1, 2)
-    A.version, B.version = "a" * 64, "b" * 64
-    by_key = {kf.key: (t, kf) for t in (A, B) for kf in t.keyframes}
-    ws = Workspace(tmp_path / "ws", create=True)
+    by_key, ws = _versioned_pair(tmp_path, 2)
     with ws.writing():
         verify_pairs(ws, [(0, KEY_STRIDE, "retrieval")], by_key, RegisterConfig())
         verify_pairs(ws, [(0, KEY_STRIDE, "retrieval")], by_key, RegisterConfig())
