@@ -43,6 +43,10 @@ class ModelConfig(StrictModel):
     use_observer: bool = True  # ω_o
     use_scene: bool = True  # ω_s
     use_past: bool = True  # ω_p
+    use_place: bool = Field(False, description="ω_w: the agent's pose in the world frame at the current time "
+                            "(x, y and the heading's cos and sin, normalised), for data without a scene map "
+                            "whose files share one place's frame (ETH/UCY: crowds_zara01-03, students001/003 and "
+                            "uni_examples)")
     frame: Literal["ego", "world"] = "ego"
     code_dim: int = Field(64, ge=4)
     shared_codes: bool = Field(True, description="one set of ω encoders for every stage (False: each stage, "

@@ -162,6 +162,12 @@ def _encode_motion(m: Motion, t: np.ndarray, spec: WindowSpec, max_observers: in
             T_ego, now)
 
 
+def place_of(T_world_now: np.ndarray) -> np.ndarray:
+    """(N, 4) float32 inputs of ω_w: each window's ego frame in the world, x, y and its heading's cos, sin."""
+    T = np.asarray(T_world_now)
+    return np.concatenate([T[:, :2, 3], T[:, :2, 0]], -1).astype(np.float32)
+
+
 def crop_scenes(w: Windows, idx: np.ndarray, spec: WindowSpec, channels: int | None = None) -> torch.Tensor:
     """(len(idx), C, X, Y, Z) scene crops around each window's agent, aligned with its ego frame (the
     world variant: axis-aligned), trilinearly resampled; zeros outside the grid or without a scene."""

@@ -16,6 +16,7 @@ from torch import nn
 from a2s_behavior.cluster import kmeans
 from a2s_behavior.config import BehaviorConfig
 from a2s_behavior.diffusion import Diffusion
+from a2s_behavior.encode import place_of
 from a2s_behavior.nets import MLP, ControlUNet1D, GoalDenoiser, SceneEncoder
 from a2s_slam.errors import A2SError
 
@@ -36,7 +37,8 @@ class Normalizer(nn.Module):
 
 
 class Codes(nn.Module):
-    """ω = [ω_s, ω_o, ω_p], each part switchable (an ablation drops it); at least one dimension."""
+    """ω = [ω_s, ω_o, ω_p] (and ω_w, the world pose, where ``model.use_place``), each part switchable (an
+    ablation drops it); at least one dimension."""
 
     def __init__(self, cfg: BehaviorConfig, past_dim: int, observer_dim: int, scene_channels: int):
         super().__init__()
@@ -44,7 +46,8 @@ class Codes(nn.Module):
         self.scene = SceneEncoder(scene_channels, d) if m.use_scene else None
         self.observer = MLP(observer_dim, d) if m.use_observer else None
         self.past = MLP(past_dim, d) if m.use_past else None
-        self.dim = max(1, d * sum(x is not None for x in (self.scene, self.observer, self.past)))
+        self.place = MLP(4, d) if m.use_place else None
+        self.dim = max(1, d * sum(x is not None for x in (self.scene, self.observer, self.past, self.place)))
 
     def forward(self, batch: dict) -> torch.Tensor:
         parts = []
@@ -54,6 +57,8 @@ class Codes(nn.Module):
             parts.append(self.observer(batch["observer"].flatten(1)))
         if self.past is not None:
             parts.append(self.past(batch["past"].flatten(1)))
+        if self.place is not None:
+            parts.append(self.place(batch["place"]))
         if not parts:
             return batch["past"].new_zeros(len(batch["past"]), 1)
         return torch.cat(parts, -1)
@@ -70,7 +75,7 @@ class BehaviorModel(nn.Module):
         # body channels constant over the training data (a bone rigid to the root) are not modelled
         self.register_buffer("body_keep", torch.as_tensor(np.nonzero(np.asarray(stats["body_std"]) > 1e-4)[0]))
         self.norm = nn.ModuleDict({k: Normalizer(stats[f"{k}_mean"], stats[f"{k}_std"])
-                                   for k in ("goal", "path", "body", "past", "observer")})
+                                   for k in ("goal", "path", "body", "past", "observer") + ("place",) * m.use_place})
         F, D = self.future, len(self.body_keep)
         make = lambda: Codes(cfg, int(stats["past_size"]), int(stats["observer_size"]), int(stats["scene_channels"]))
         self.hypotheses = m.goal_hypotheses if self.method == "hierarchical" and m.goal_stage == "hypotheses" else 0
@@ -107,6 +112,8 @@ class BehaviorModel(nn.Module):
         out["past"] = self.norm["past"](batch["past"])
         obs = batch["observer"]
         out["observer"] = torch.cat([self.norm["observer"](obs[..., :3]) * obs[..., 3:], obs[..., 3:]], -1)
+        if "place" in self.norm:
+            out["place"] = self.norm["place"](batch["place"])
         for k in ("goal", "path", "body"):
             if k in batch:
                 out[k] = self.norm[k](batch[k])
@@ -314,4 +321,7 @@ def window_stats(w, cfg: BehaviorConfig, scene_channels: int) -> dict:
     for key, x in (("goal", w.goal), ("path", w.path), ("body", w.body), ("past", w.past)):
         flat = x.reshape(-1, x.shape[-1]) if x.shape[-1] else np.zeros((1, 0))
         stats[f"{key}_mean"], stats[f"{key}_std"] = flat.mean(0), flat.std(0)
+    if cfg.model.use_place:
+        place = place_of(w.T_world_now)
+        stats["place_mean"], stats["place_std"] = place.mean(0), place.std(0)
     return stats

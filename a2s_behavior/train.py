@@ -16,7 +16,7 @@ from pydantic import ValidationError
 from a2s_behavior.baselines import LocationPrior
 from a2s_behavior.config import BehaviorConfig
 from a2s_behavior.datasets import data_version
-from a2s_behavior.encode import Windows, WindowSpec, crop_scenes
+from a2s_behavior.encode import Windows, WindowSpec, crop_scenes, place_of
 from a2s_behavior.model import BehaviorModel, window_stats
 from a2s_slam.config import dump
 from a2s_slam.errors import A2SError
@@ -51,6 +51,7 @@ class Batches:
         w = self.w
         out = {k: torch.from_numpy(getattr(w, k)[idx]) for k in ("past", "path", "body", "observer")}
         out["goal"] = out["path"][:, -1, :3].clone()
+        out["place"] = torch.from_numpy(place_of(w.T_world_now[idx]))
         if self.use_scene:
             if self.cache is None:
                 out["scene"] = crop_scenes(w, idx, self.spec, self.channels)
@@ -106,9 +107,9 @@ def train(cfg: BehaviorConfig, windows: Windows, out_dir: str | Path, resume: bo
         _save(out_dir / CHECKPOINT, {"config": cfg.model_dump(mode="json"), "prior": prior.state(), "step": 0,
                                      "data_version": data_version(cfg.data.dataset)})
         return prior
-    if cfg.train.augments and (cfg.model.use_scene or windows.body.shape[-1]):
-        raise A2SError("train.mirror and train.speed_scale are for data without a scene or a body (ETH/UCY): "
-                       "set model.use_scene=false, or turn them off")
+    if cfg.train.augments and (cfg.model.use_scene or cfg.model.use_place or windows.body.shape[-1]):
+        raise A2SError("train.mirror and train.speed_scale are for data without a scene, a place or a body "
+                       "(ETH/UCY): set model.use_scene=false and model.use_place=false, or turn them off")
     torch.manual_seed(cfg.train.seed)
     batches = Batches(windows, spec, cfg.model.use_scene)
     model = BehaviorModel(cfg, window_stats(windows, cfg, batches.channels))

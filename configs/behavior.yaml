@@ -27,6 +27,7 @@ model:
   use_observer: true
   use_scene: true
   use_past: true
+  use_place: false  # ω_w, the world pose (x, y, heading), for data without a scene map (docs/behavior.md)
   frame: ego
   code_dim: 64
   shared_codes: true

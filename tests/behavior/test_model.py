@@ -343,3 +343,28 @@ def test_cached_scene_crops_keep_feature_values():
     a, b = cached(idx)["scene"], direct(idx)["scene"]
     assert a.shape[1] == 3 and b.abs().max() > 1.5  # features outside [0, 1]
     torch.testing.assert_close(a, b, atol=0.02, rtol=0.005)  # float16
+
+
+def test_place_code_tells_apart_two_places_with_the_same_ego_past(setup, tmp_path):
+    """The same ego past at two places 5 m apart in the world, each with its own future (the second
+    1.5 m to the agent's left): a one-hypothesis head from the past alone can only split the
+    difference; with ω_w (``model.use_place``) it predicts each place's own path. (No body: the test
+    is about the path head, and the body stage would be most of its time.)"""
+    _cfg, w, _, _ = setup
+    two = w.take(np.r_[0:4, 0:4])
+    two.body = two.body[..., :0]
+    two.path[4:, :, 1] += 1.5
+    two.T_world_now[4:, 0, 3] += 5.0
+    errors = {}
+    for use_place in (False, True):
+        c = BehaviorConfig.model_validate({**TINY, "model": {**TINY["model"], "goal_stage": "hypotheses",
+                                                             "path_stage": "hypotheses", "goal_hypotheses": 1,
+                                                             "use_scene": False, "use_observer": False,
+                                                             "use_place": use_place}})
+        model = train(c, two, tmp_path / str(use_place))
+        assert ("place" in model.norm) == use_place  # without it, the checkpoints of before load as they were
+        b = Batches(two, c.data.spec(), False)(np.arange(8))
+        path = model.sample(b, 1, torch.Generator().manual_seed(1))["path"][:, 0, :, :3]
+        errors[use_place] = (path - torch.from_numpy(two.path[..., :3])).norm(dim=-1).mean().item()
+    assert errors[False] > 0.6  # about half of the 1.5 m for every window
+    assert errors[True] < 0.25
