@@ -114,17 +114,19 @@ def train(cfg: BehaviorConfig, windows: Windows, out_dir: str | Path, resume: bo
     batches = Batches(windows, spec, cfg.model.use_scene)
     model = BehaviorModel(cfg, window_stats(windows, cfg, batches.channels))
     opt, sched = optimizer(model.parameters(), cfg)
-    step, path = 0, out_dir / CHECKPOINT
+    step, path, digest = 0, out_dir / CHECKPOINT, data_digest(windows)
     if resume and path.exists():
         ck = torch.load(path, weights_only=False)
-        if _trained_as(ck) == training_hash(cfg) and "optimizer" in ck:
+        if _trained_as(ck) != training_hash(cfg) or "optimizer" not in ck:
+            log.info(f"{path} was trained with another config: starting again")
+        elif ck.get("data_digest") != digest:
+            log.info(f"{path} was trained on other windows than these {len(windows)}: starting again")
+        else:
             model.load_state_dict(ck["state"])
             opt.load_state_dict(ck["optimizer"])
             sched.load_state_dict(ck["scheduler"])
             step = ck["step"]
             log.info(f"resuming {path} at step {step} of {cfg.train.steps}")
-        else:
-            log.info(f"{path} was trained with another config: starting again")
     rng = np.random.default_rng(cfg.train.seed + step)
     model.train()
     with progress() as bar:
@@ -143,11 +145,22 @@ def train(cfg: BehaviorConfig, windows: Windows, out_dir: str | Path, resume: bo
                                                                            for k, v in losses.items()))
             if step % cfg.train.checkpoint_every == 0 or step == cfg.train.steps:
                 _save(path, {"config": cfg.model_dump(mode="json"), "config_hash": training_hash(cfg), "step": step,
-                             "data_version": data_version(cfg.data.dataset),
+                             "data_version": data_version(cfg.data.dataset), "data_digest": digest,
                              "stats": model.stats, "state": model.state_dict(), "optimizer": opt.state_dict(),
                              "scheduler": sched.state_dict()})
     model.eval()
     return model
+
+
+def data_digest(w: Windows) -> str:
+    """A fingerprint of the training windows (their arrays' shapes and bytes): a checkpoint resumes or
+    is reused only on the windows it was trained on, not on other data written to the same folder."""
+    h = hashlib.blake2b(digest_size=8)
+    for a in (w.past, w.path, w.body, w.observer, w.T_world_ego, w.T_world_now, w.motion, w.frame):
+        a = np.ascontiguousarray(a)
+        h.update(f"{a.dtype}{a.shape}".encode())
+        h.update(a.data)
+    return h.hexdigest()
 
 
 SAMPLING_ONLY = {"eval": None,

@@ -106,6 +106,21 @@ def test_checkpoint_loads_without_data_and_is_reused(setup, tmp_path):
     assert not all(torch.equal(x, y) for x, y in zip(second.state_dict().values(), first.values()))
 
 
+def test_checkpoint_of_other_windows_is_not_reused(setup, tmp_path):
+    cfg, w, _, _ = setup
+    short = BehaviorConfig.model_validate({**TINY, "train": {**TINY["train"], "steps": 3}})
+    other = make_windows(simulate_world(2, 80, seed=6, days=1), cfg.data.spec())
+    other = other.take(np.linspace(0, len(other) - 1, 4).round().astype(int))  # as many windows, other data
+    assert other.past.shape == w.past.shape
+    first = {k: v.clone() for k, v in train(short, w, tmp_path).state_dict().items()}
+    again = train(short, w, tmp_path).state_dict()  # the same windows: the finished checkpoint is reused
+    assert all(torch.equal(x, y) for x, y in zip(again.values(), first.values()))
+    fresh = train(short, other, tmp_path / "fresh").state_dict()
+    retrained = train(short, other, tmp_path).state_dict()  # other windows in the same folder: trained anew
+    assert all(torch.equal(x, y) for x, y in zip(retrained.values(), fresh.values()))
+    assert not all(torch.equal(x, y) for x, y in zip(retrained.values(), first.values()))
+
+
 def test_checkpoint_of_an_older_adapter_is_not_reused(setup, monkeypatch):
     cfg, _, _, out = setup
     ck = torch.load(out / "checkpoint.pt", weights_only=False)
