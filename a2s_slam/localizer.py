@@ -387,13 +387,18 @@ class Localizer:
                    d["inflation_depth"])
 
 
+def evenly_spaced(n: int, m: int) -> np.ndarray:
+    """Indices of at most ``m`` of ``n`` items, evenly spaced, the first and the last included."""
+    return np.unique(np.linspace(0, n - 1, min(n, m)).round().astype(int))
+
+
 def train_localizer(frames: list, up: np.ndarray, config: LocalizerConfig) -> Localizer:
     """Train f_θ on the walkthrough ``frames`` = [(rgb, T_world_cam, depth, K_rgb, K_depth), ...]
     (at most ``max_frames``, evenly spaced, are used); ``up``: the world's up direction."""
     torch.manual_seed(config.seed)
     torch.set_num_threads(config.torch_threads)
     t0 = time.perf_counter()
-    frames = frames[::max(1, int(np.ceil(len(frames) / config.max_frames)))]
+    frames = [frames[i] for i in evenly_spaced(len(frames), config.max_frames)]
     up = np.asarray(up, float) / np.linalg.norm(up)
     images, poses, coords, stats, (cal_images, cal_poses, cal_coords) = training_views(
         frames, up, config.model_copy(update={"renders": config.renders + config.calibration_renders}),

@@ -18,7 +18,7 @@ import numpy as np
 from a2s_slam.config import config_hash
 from a2s_slam.floor import FloorConfig, estimate_floor
 from a2s_slam.geometry import rotation_angle
-from a2s_slam.localizer import Localizer, LocalizerConfig, Prediction, train_localizer
+from a2s_slam.localizer import Localizer, LocalizerConfig, Prediction, evenly_spaced, train_localizer
 from a2s_slam.log import log, progress
 from a2s_slam.pointcloud import transform
 from a2s_slam.registration_store import CACHE
@@ -30,7 +30,7 @@ def walkthrough_frames(walk, config: LocalizerConfig) -> list[tuple]:
     n = len(walk.video)
     out = []
     with progress() as bar:
-        idx = np.unique(np.linspace(0, n - 1, min(n, config.max_frames)).round().astype(int))
+        idx = evenly_spaced(n, config.max_frames)
         task = bar.add_task(f"reading {walk.name} for the localizer", total=len(idx))
         for i in idx:
             f = walk.video.read(int(i))

@@ -20,6 +20,7 @@ from a2s_slam.localizer import (
     Localizer,
     LocalizerConfig,
     _window,
+    evenly_spaced,
     kabsch,
     pose_from_depth_coordinates,
     rigid_covariance,
@@ -263,3 +264,9 @@ def test_a_rigid_fit_to_depth_finds_the_pose_through_half_outliers_with_a_true_c
     stated = np.sqrt(np.diag(rigid_covariance(T, P[valid], clean)))
     np.testing.assert_allclose(stated, np.std(fits, axis=0), rtol=0.25)
     assert pose_from_depth_coordinates(X.reshape(rays.shape), rays, np.zeros_like(z), LocalizerConfig())[0] is None
+
+
+def test_walkthrough_frames_are_subsampled_evenly_to_max_frames():
+    idx = evenly_spaced(500, 300)  # a 500-frame walkthrough trains on 300 frames, first and last included
+    assert len(idx) == 300 and idx[0] == 0 and idx[-1] == 499 and set(np.diff(idx)) == {1, 2}
+    assert list(evenly_spaced(4, 300)) == [0, 1, 2, 3]
