@@ -51,6 +51,7 @@ class LocationPrior:
         p = np.concatenate([xyz, np.cos(yaw)[..., None], np.sin(yaw)[..., None]], -1)
         if path is not None:
             p = np.repeat(np.asarray(path)[:, None], k, 1)
+            g = p[:, :, -1, :3]
         body = np.broadcast_to(self.body_mean, (B, k, future, len(self.body_mean)))
         f = lambda x: torch.as_tensor(np.ascontiguousarray(x), dtype=torch.float32)
         return {"goal": f(g), "path": f(p), "body": f(body)}

@@ -142,8 +142,12 @@ def eval_cmd(args):
     usable_motions(cfg, test_motions)  # no test data stops here, before any training
     results = {"config": cfg.model_dump(mode="json"), "methods": {}}
     path = args.out / "eval.json"
-    if path.exists():
-        results["methods"] = json.loads(path.read_text()).get("methods", {})
+    if path.exists():  # rows of an earlier run are kept beside the new ones only if it had this config
+        earlier = json.loads(path.read_text())
+        if earlier.get("config") == results["config"]:
+            results["methods"] = earlier.get("methods", {})
+        elif earlier.get("methods"):
+            log.info(f"{path}: its rows ({', '.join(earlier['methods'])}) are of another config; replacing them")
     for name in methods:
         c = variant(cfg, name)
         model = fit(c, args.out / name, train_motions)

@@ -88,9 +88,10 @@ class DiffusionConfig(StrictModel):
     goal_sampler: Literal["ddpm", "ddim"] = Field("ddpm", description="sampler of the goal stage (an MLP: all "
                                                   "50 steps cost a few ms)")
     ddim_steps: int = Field(10, ge=1)
-    goal_pool: int = Field(0, ge=0, description="hierarchical, Gaussian and location prior: sample this many "
-                           "goals per window and keep the centres of K k-means clusters of them as the K goals "
-                           "(Y-Net's test-time sampling trick; 0 or at most K: the K goals as sampled)")
+    goal_pool: int = Field(0, ge=0, description="a goal denoiser (hierarchical, not a hypotheses head), Gaussian "
+                           "and location prior: sample this many goals per window and keep the centres of K "
+                           "k-means clusters of them as the K goals (Y-Net's test-time sampling trick; 0 or at "
+                           "most K: the K goals as sampled)")
     clip_x0: float | None = Field(5.0, gt=0, description="bound of the predicted x0 while sampling, in standard "
                                   "deviations of the training data (null: unbounded)")
 

@@ -107,9 +107,15 @@ def train(cfg: BehaviorConfig, windows: Windows, out_dir: str | Path, resume: bo
         _save(out_dir / CHECKPOINT, {"config": cfg.model_dump(mode="json"), "prior": prior.state(), "step": 0,
                                      "data_version": data_version(cfg.data.dataset)})
         return prior
-    if cfg.train.augments and (cfg.model.use_scene or cfg.model.use_place or windows.body.shape[-1]):
-        raise A2SError("train.mirror and train.speed_scale are for data without a scene, a place or a body "
-                       "(ETH/UCY): set model.use_scene=false and model.use_place=false, or turn them off")
+    if cfg.train.augments:
+        m = cfg.model
+        refused = [why for why, on in (("model.use_scene", m.use_scene), ("model.use_place", m.use_place),
+                                       ("model.frame=world", m.frame == "world"),
+                                       ("a body in the data", windows.body.shape[-1] > 0)) if on]
+        if refused:
+            raise A2SError("train.mirror and train.speed_scale flip and scale a window about its ego frame, which "
+                           "a scene, a world place, the world frame or a skeleton does not allow "
+                           f"({', '.join(refused)}): turn those off, or set train.mirror=false and train.speed_scale=1")
     torch.manual_seed(cfg.train.seed)
     batches = Batches(windows, spec, cfg.model.use_scene)
     model = BehaviorModel(cfg, window_stats(windows, cfg, batches.channels))
@@ -153,10 +159,13 @@ def train(cfg: BehaviorConfig, windows: Windows, out_dir: str | Path, resume: bo
 
 
 def data_digest(w: Windows) -> str:
-    """A fingerprint of the training windows (their arrays' shapes and bytes): a checkpoint resumes or
-    is reused only on the windows it was trained on, not on other data written to the same folder."""
+    """A fingerprint of the training windows (their arrays' shapes and bytes, and their motions' scene
+    grids): a checkpoint resumes or is reused only on the windows it was trained on, not on other data
+    written to the same folder."""
     h = hashlib.blake2b(digest_size=8)
-    for a in (w.past, w.path, w.body, w.observer, w.T_world_ego, w.T_world_now, w.motion, w.frame):
+    grids = [a for s in {id(s): s for s in w.scenes if s is not None}.values()
+             for a in (s.channels(), np.asarray(s.origin, float), np.float64(s.voxel))]
+    for a in (w.past, w.path, w.body, w.observer, w.T_world_ego, w.T_world_now, w.motion, w.frame, *grids):
         a = np.ascontiguousarray(a)
         h.update(f"{a.dtype}{a.shape}".encode())
         h.update(a.data)
@@ -217,6 +226,11 @@ def load(path: str | Path):
         raise A2SError(f"{path}: no checkpoint; train one with 'a2s-behavior train --out {path.parent}'")
     ck = torch.load(path, weights_only=False)
     cfg = BehaviorConfig.model_validate(ck["config"])
+    trained, now = ck.get("data_version", 1), data_version(cfg.data.dataset)
+    if trained != now:
+        raise A2SError(f"{path}: trained on {cfg.data.dataset} windows of an older adapter (data version "
+                       f"{trained}, now {now}: its inputs are cut differently); train it again with "
+                       f"'a2s-behavior train --out {path.parent}' and the config in {path.parent / 'config.yaml'}")
     if "prior" in ck:
         return LocationPrior.from_state(ck["prior"], cfg.diffusion.goal_pool)
     model = BehaviorModel(cfg, ck["stats"])

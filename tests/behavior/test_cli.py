@@ -52,6 +52,13 @@ def test_train_sample_eval(tmp_path, files):
                 *TINY]) == 0
     res = json.loads((tmp_path / "e" / "eval.json").read_text())["methods"]
     assert set(res) == {"ours", "location_prior"} and res["ours"]["free"]["trials"] == 2
+    # another row of the same config joins them; a row of another config replaces them all
+    assert run(["eval", "--out", str(tmp_path / "e"), "--methods", "location_prior", *data_args(files), *TINY]) == 0
+    assert set(json.loads((tmp_path / "e" / "eval.json").read_text())["methods"]) == {"ours", "location_prior"}
+    assert run(["eval", "--out", str(tmp_path / "e"), "--methods", "location_prior", *data_args(files), *TINY,
+                "--set", "eval.trials=1"]) == 0
+    res = json.loads((tmp_path / "e" / "eval.json").read_text())["methods"]
+    assert set(res) == {"location_prior"} and res["location_prior"]["free"]["trials"] == 1
 
 
 def test_bad_input_is_one_clear_error(tmp_path, files, capsys):

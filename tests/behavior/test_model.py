@@ -15,7 +15,7 @@ from a2s_behavior.encode import make_windows
 from a2s_behavior.evaluate import evaluate
 from a2s_behavior.model import _best_of, _best_path
 from a2s_behavior.nets import MLP, GoalDenoiser
-from a2s_behavior.train import Batches, _trained_as, augment, load, optimizer, train, training_hash
+from a2s_behavior.train import Batches, _trained_as, augment, data_digest, load, optimizer, train, training_hash
 from a2s_slam.errors import A2SError
 
 TINY = {"data": {"past": 4, "future": 12, "crop_cells": [16, 16, 4], "crop_voxel": 0.2},
@@ -119,6 +119,9 @@ def test_checkpoint_of_other_windows_is_not_reused(setup, tmp_path):
     retrained = train(short, other, tmp_path).state_dict()  # other windows in the same folder: trained anew
     assert all(torch.equal(x, y) for x, y in zip(retrained.values(), fresh.values()))
     assert not all(torch.equal(x, y) for x, y in zip(retrained.values(), first.values()))
+    from dataclasses import replace
+    rescened = replace(w, scenes=[replace(s, occupancy=1 - s.occupancy) for s in w.scenes])  # the same tracks
+    assert data_digest(rescened) != data_digest(w) and data_digest(replace(w)) == data_digest(w)
 
 
 def test_checkpoint_of_an_older_adapter_is_not_reused(setup, monkeypatch):
@@ -127,6 +130,8 @@ def test_checkpoint_of_an_older_adapter_is_not_reused(setup, monkeypatch):
     assert ck["data_version"] == 1 and _trained_as(ck) == training_hash(cfg)
     monkeypatch.setitem(datasets.DATA_VERSION, cfg.data.dataset, 2)  # the adapter's output changed since
     assert _trained_as(ck) is None
+    with pytest.raises(A2SError, match="older adapter"):  # nor is it sampled from
+        load(out)
 
 
 def test_goal_pool_gives_k_distinct_goals_that_the_paths_follow(setup):
@@ -159,6 +164,8 @@ def test_location_prior_goal_pool_gives_distinct_visited_places(setup):
     for s in range(5):
         g = pooled.sample(w, idx, 3, w.path.shape[1], torch.Generator().manual_seed(s))["goal"]
         assert distinct(g).all()  # three centres, never one place twice
+    given = plain.sample(w, idx, 3, w.path.shape[1], torch.Generator().manual_seed(0), path=w.path[idx])
+    assert torch.allclose(given["goal"], torch.as_tensor(w.goal[idx])[:, None].expand(-1, 3, -1))  # the path's end
 
 
 def test_relaxed_winner_takes_all_covers_both_modes():
@@ -339,6 +346,9 @@ def test_augmentation_mirrors_and_scales_each_window_in_the_ego_frame(setup, tmp
     assert torch.equal(a["goal"], a["path"][:, -1, :3])
     with pytest.raises(A2SError, match="train.mirror"):  # the synthetic world has a scene
         train(c, w, tmp_path)
+    world = c.model_copy(update={"model": c.model.model_copy(update={"use_scene": False, "frame": "world"})})
+    with pytest.raises(A2SError, match=r"model\.frame=world, a body in the data"):  # flips about the world origin
+        train(world, w, tmp_path)
 
 
 def test_cached_scene_crops_keep_feature_values():
