@@ -157,7 +157,8 @@ def register_main(argv=None):
                "--set loops.min_icp_fitness=0.6",
         formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--workspace", "-w", type=Path, required=True, metavar="WS")
-    p.add_argument("--walkthrough", help="video that defines the scene frame (default: the first ingested)")
+    p.add_argument("--walkthrough", help="video that defines the scene frame (default: the last registration's "
+                   "walkthrough, else the first ingested)")
     add_config_args(p, "register.yaml")
     args = p.parse_args(argv)
     setup_logging(args.verbose)

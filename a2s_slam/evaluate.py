@@ -48,7 +48,8 @@ def reference_poses(ws: Workspace, name: str, folder: Path | None) -> np.ndarray
         ok = idx < len(gt)
         out[ok] = gt[idx[ok]]
     elif (folder / f"{name}.txt").is_file():
-        rows = np.array(read_list(folder / f"{name}.txt", 8), dtype=np.float64)
+        rows = np.array(read_list(folder / f"{name}.txt", 8), dtype=np.float64).reshape(-1, 8)
+        rows = rows[np.argsort(rows[:, 0], kind="stable")]  # nearest() needs its times sorted
         j = nearest(video.timestamps, rows[:, 0], 0.02)
         for k, r in enumerate(j):
             if r >= 0:

@@ -133,10 +133,20 @@ def export_g2o(ws: Workspace, out_dir: Path) -> str:
     key_map = {str(i): {"video": v, "frame": k, "timestamp": videos[v].frames[k].meta.timestamp,
                         "registered": v in registered} for i, (v, k) in sorted(keys.items())}
     atomic_write(out_dir / "graph_keys.json", json.dumps(key_map, indent=2).encode())
-    priors = (f", {n_priors} localizer priors as EDGE_SE3_PRIOR, which gtsam.readG2o skips "
+    kinds = ", ".join(f"{n} {kind}" for kind, n in sorted(prior_kinds(dst).items()))
+    priors = (f", {n_priors} priors as EDGE_SE3_PRIOR ({kinds}), which gtsam.readG2o skips "
               "(a2s_slam.graph.PoseGraph.from_g2o reads them)") if n_priors else ""
     return (f"pose graph ({n_vertices} vertices, {n_edges} edges{priors}) to {dst} and its vertex map to "
             "graph_keys.json")
+
+
+def prior_kinds(path: Path) -> dict[str, int]:
+    """How many EDGE_SE3_PRIOR lines of ``path`` are of each kind (the ``# a2s kind=`` line before each:
+    the gauge ``anchor``, ``localizer`` priors; ``?`` where a file has no such line)."""
+    lines = path.read_text().splitlines()
+    kinds = [prev.split("kind=", 1)[1].split()[0] if prev.startswith("# a2s kind=") else "?"
+             for prev, line in zip([""] + lines, lines) if line.startswith("EDGE_SE3_PRIOR ")]
+    return {k: kinds.count(k) for k in set(kinds)}
 
 
 def check_g2o(path: Path) -> tuple[int, int, int]:

@@ -46,7 +46,8 @@ KEY_STRIDE = 1_000_000  # graph key = video number * KEY_STRIDE + frame index
 
 
 class RegisterConfig(StrictModel):
-    walkthrough: str | None = None  # the video that defines the scene frame (default: the first ingested)
+    walkthrough: str | None = None  # the video that defines the scene frame (default: the last registration's
+    # walkthrough, else the first ingested)
     odometry: OdometryConfig = OdometryConfig()
     features: FeatureConfig = FeatureConfig()
     loops: LoopConfig = LoopConfig()
@@ -486,8 +487,9 @@ def video_states(tracks, checks, placement: Placement, result, edge_ids, seeds: 
     for t in tracks:
         mine = [c for c in checks if t.name in (track_of[c.a], track_of[c.b]) and track_of[c.a] != track_of[c.b]]
         accepted = [i for i, c in edge_ids.items() if c in mine and result.inlier.get(i, False)]
-        rejected = [i for i, c in edge_ids.items() if c in mine and not result.inlier.get(i, True)]
-        rejected += [i for i in placement.inconsistent if checks[i] in mine]
+        by_graph = [i for i, c in edge_ids.items() if c in mine and not result.inlier.get(i, True)]
+        by_placement = [i for i in placement.inconsistent if checks[i] in mine]
+        rejected = by_graph + by_placement
         ok = sum(c.ok for c in mine)
         state = {"state": "registered", "reason": "", "candidates": len(mine), "verified": ok,
                  "accepted_loops": len(accepted), "rejected_loops": len(rejected),
@@ -502,8 +504,9 @@ def video_states(tracks, checks, placement: Placement, result, edge_ids, seeds: 
             elif t.name in placement.notes:
                 state["reason"] = placement.notes[t.name]
             else:
-                state["reason"] = (f"{len(rejected)} of its {ok} verified loops were rejected as outliers by the pose "
-                                   "graph" if rejected else "")
+                parts = [f"{len(by_graph)} rejected as outliers by the pose graph"] if by_graph else []
+                parts += [f"{len(by_placement)} disagreeing with a video's placement"] if by_placement else []
+                state["reason"] = f"of its {ok} verified loops, {' and '.join(parts)}" if parts else ""
                 if accepted:  # in the graph, but in a piece that does not reach the walkthrough
                     others = sorted({name for i in accepted for name in (track_of[edge_ids[i].a],
                                                                          track_of[edge_ids[i].b]) if name != t.name})

@@ -12,6 +12,7 @@ import pytest
 from support import RECORD3D, need, ramp_rgb, write_png16, write_rgb
 
 from a2s_slam.capture import open_capture
+from a2s_slam.capture.formats.tum import nearest
 from a2s_slam.errors import CaptureError
 
 
@@ -160,3 +161,9 @@ def test_generic_png_and_npy(generic_folder, tmp_path):
     src = open_capture(npy)
     frame = src.read(2)
     assert frame.timestamp == 0.5 and frame.depth[0, 0] == 0 and frame.depth[5, 5] == pytest.approx(2.5)
+
+
+def test_nearest_time_matches_a_single_reference_and_refuses_far_ones():
+    assert nearest(np.array([1.0]), np.array([1.0]), 0.02).tolist() == [0]  # one reference time is enough
+    assert nearest(np.array([0.99, 1.5, 2.01, 5.0]), np.array([1.0, 2.0]), 0.02).tolist() == [0, -1, 1, -1]
+    assert nearest(np.array([1.0]), np.array([]), 0.02).tolist() == [-1]

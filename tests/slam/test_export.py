@@ -29,6 +29,7 @@ from a2s_slam.export import (
     export_main,
     export_nerfstudio,
     export_tum,
+    prior_kinds,
 )
 from a2s_slam.geometry import CV_FROM_GL, pose_from_quat_trans, project_to_so3, rot_to_quat
 from a2s_slam.graph import Edge, PoseGraph
@@ -127,10 +128,12 @@ def test_g2o_check_counts_the_priors_gtsam_skips(tmp_path):
         g.add_pose(k, pose_from_quat_trans([0, 0, 0, 1], [k, 0, 0]))
     for k in range(2):
         g.add_edge(Edge(k, k + 1, pose_from_quat_trans([0, 0, 0, 1], [1, 0, 0]), np.eye(6) * 100, "odometry", False))
-    g.add_prior(2, g.initial[2], np.eye(6) * 10)
+    g.add_prior(2, g.initial[2], np.eye(6) * 10, kind="localizer")
+    g.anchor(0)
     g.write_g2o(tmp_path / "g.g2o")
-    assert check_g2o(tmp_path / "g.g2o") == (3, 2, 1)
-    assert len(PoseGraph.from_g2o(tmp_path / "g.g2o").priors) == 1  # what gtsam.readG2o leaves out
+    assert check_g2o(tmp_path / "g.g2o") == (3, 2, 2)
+    assert prior_kinds(tmp_path / "g.g2o") == {"localizer": 1, "anchor": 1}  # the gauge is not a localizer prior
+    assert len(PoseGraph.from_g2o(tmp_path / "g.g2o").priors) == 2  # what gtsam.readG2o leaves out
 
 
 def test_colmap_model_is_read_back_by_pycolmap(ws, tmp_path):

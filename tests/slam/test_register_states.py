@@ -46,10 +46,23 @@ def test_a_video_joined_only_to_an_unplaced_one_is_told_so_not_that_its_loops_we
     states = video_states([A, B, C], checks, Placement({}, set(), {}), result, edge_ids, Seeds())
     assert states["A"]["state"] == "registered"
     assert states["B"]["state"] == states["C"]["state"] == "unregistered"
-    assert states["B"]["reason"] == ("2 of its 4 verified loops were rejected as outliers by the pose graph, and its "
+    assert states["B"]["reason"] == ("of its 4 verified loops, 2 rejected as outliers by the pose graph, and its "
                                      "2 accepted loops join it only to videos not connected to the walkthrough (C)")
     assert "rejected" not in states["C"]["reason"] and "not connected to the walkthrough (B)" in states["C"]["reason"]
     assert states["C"]["accepted_loops"] == 2 and states["C"]["rejected_loops"] == 0
+
+
+def test_loops_the_placement_left_out_are_not_blamed_on_the_pose_graph():
+    """As above, but one of B's loops with A disagreed with B's placement and never entered the graph."""
+    A, B, C = _track("A", 0), _track("B", 1), _track("C", 2)
+    k = KEY_STRIDE
+    checks = [_loop(0, k), _loop(1, k + 1), _loop(k, 2 * k), _loop(k + 1, 2 * k + 1)]
+    edge_ids = {10: checks[0], 12: checks[2], 13: checks[3]}
+    result = SimpleNamespace(components=[{0, 1}, {k, k + 1, 2 * k, 2 * k + 1}], inlier={10: False, 12: True, 13: True})
+    states = video_states([A, B, C], checks, Placement({}, {1}, {}), result, edge_ids, Seeds())
+    assert states["B"]["reason"].startswith("of its 4 verified loops, 1 rejected as outliers by the pose graph and "
+                                            "1 disagreeing with a video's placement, and its 2 accepted loops")
+    assert states["B"]["rejected_loops"] == 2
 
 
 def test_one_verified_loop_is_too_few_to_place_a_video_not_a_disagreement():

@@ -44,9 +44,12 @@ def read_list(f: Path, columns: int) -> list[list[str]]:
 
 def nearest(t_query: np.ndarray, t_ref: np.ndarray, max_dt: float) -> np.ndarray:
     """Index into sorted ``t_ref`` of the nearest time to each query, -1 where none is within max_dt."""
-    j = np.clip(np.searchsorted(t_ref, t_query), 1, len(t_ref) - 1)
-    left_closer = np.abs(t_query - t_ref[j - 1]) <= np.abs(t_query - t_ref[j])
-    j = np.where(left_closer, j - 1, j)
+    t_query, t_ref = np.asarray(t_query, float), np.asarray(t_ref, float)
+    if not len(t_ref):
+        return np.full(len(t_query), -1)
+    right = np.clip(np.searchsorted(t_ref, t_query), 0, len(t_ref) - 1)
+    left = np.maximum(right - 1, 0)
+    j = np.where(np.abs(t_query - t_ref[left]) <= np.abs(t_query - t_ref[right]), left, right)
     return np.where(np.abs(t_query - t_ref[j]) <= max_dt, j, -1)
 
 
