@@ -22,6 +22,7 @@ import io
 import json
 import os
 import shutil
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -144,9 +145,8 @@ def prior_kinds(path: Path) -> dict[str, int]:
     """How many EDGE_SE3_PRIOR lines of ``path`` are of each kind (the ``# a2s kind=`` line before each:
     the gauge ``anchor``, ``localizer`` priors; ``?`` where a file has no such line)."""
     lines = path.read_text().splitlines()
-    kinds = [prev.split("kind=", 1)[1].split()[0] if prev.startswith("# a2s kind=") else "?"
-             for prev, line in zip([""] + lines, lines) if line.startswith("EDGE_SE3_PRIOR ")]
-    return {k: kinds.count(k) for k in set(kinds)}
+    return dict(Counter(prev.split("kind=", 1)[1].split()[0] if prev.startswith("# a2s kind=") else "?"
+                        for prev, line in zip([""] + lines, lines) if line.startswith("EDGE_SE3_PRIOR ")))
 
 
 def check_g2o(path: Path) -> tuple[int, int, int]:
