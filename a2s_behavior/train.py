@@ -203,7 +203,13 @@ def _trained_as(ck: dict) -> str | None:
         cfg = BehaviorConfig.model_validate(ck["config"])
     except ValidationError:
         return None
-    return training_hash(cfg) if ck.get("data_version", 1) == data_version(cfg.data.dataset) else None
+    trained, now = _data_versions(ck, cfg)
+    return training_hash(cfg) if trained == now else None
+
+
+def _data_versions(ck: dict, cfg: BehaviorConfig) -> tuple[int, int]:
+    """(the adapter version a checkpoint's windows came from, the current one) for its dataset."""
+    return ck.get("data_version", 1), data_version(cfg.data.dataset)
 
 
 def sampled_as(model, cfg: BehaviorConfig):
@@ -226,7 +232,7 @@ def load(path: str | Path):
         raise A2SError(f"{path}: no checkpoint; train one with 'a2s-behavior train --out {path.parent}'")
     ck = torch.load(path, weights_only=False)
     cfg = BehaviorConfig.model_validate(ck["config"])
-    trained, now = ck.get("data_version", 1), data_version(cfg.data.dataset)
+    trained, now = _data_versions(ck, cfg)
     if trained != now:
         raise A2SError(f"{path}: trained on {cfg.data.dataset} windows of an older adapter (data version "
                        f"{trained}, now {now}: its inputs are cut differently); train it again with "
