@@ -23,6 +23,10 @@ class DataConfig(StrictModel):
                              "repository) or, for synthetic, a world written by a2s-synth (default: simulated, "
                              "no rendering)")
     scene: Literal["eth", "hotel", "univ", "zara1", "zara2"] = Field("eth", description="eth-ucy: the left-out scene")
+    history: bool = Field(False, description="eth-ucy: ω_h, a map of where the file's pedestrians have been "
+                          "seen up to the current step (never later), all and by direction of motion, cropped "
+                          "in the agent's ego frame (16 x 16 cells of 0.75 m; adapters.eth_ucy.history_maps); "
+                          "motion: the files' 'context' maps")
     heading_steps: int = Field(1, ge=1, description="eth-ucy: a pedestrian faces the way it moved over its last "
                                "N steps (never a later one: the ego frame is the last observed step's pose)")
     videos: int = Field(200, ge=2, description="synthetic: simulated agent videos")

@@ -18,7 +18,7 @@ from scipy.spatial.transform import Rotation, Slerp
 from a2s_slam.errors import A2SError
 
 FORMAT_VERSION = 1
-PER_FRAME = ("timestamps", "T_world_agent", "bones", "joints", "observers", "T_world_observer")
+PER_FRAME = ("timestamps", "T_world_agent", "bones", "joints", "observers", "T_world_observer", "context")
 
 
 class MotionError(A2SError):
@@ -55,6 +55,7 @@ class Motion:
     joints: np.ndarray | None = None  # (N, J, 3) world positions
     observers: np.ndarray | None = None  # (N, M, 3) world positions, NaN where absent; first = the camera
     T_world_observer: np.ndarray | None = None  # (N, 4, 4) the camera, where known
+    context: np.ndarray | None = None  # (N, ...) the surroundings in the agent's ego frame (ETH/UCY's history map)
     scene: SceneGrid | None = None
     source: str = ""  # the file (or dataset) it came from, for messages
 
@@ -114,7 +115,7 @@ def save_motion(m: Motion, path: str | Path) -> Path:
     path = Path(path)
     arrays = {"format_version": np.array(FORMAT_VERSION), "name": np.array(m.name),
               "timestamps": m.timestamps, "T_world_agent": m.T_world_agent}
-    for key in ("bones", "joints", "observers", "T_world_observer"):
+    for key in ("bones", "joints", "observers", "T_world_observer", "context"):
         if getattr(m, key) is not None:
             arrays[key] = getattr(m, key)
     if m.scene is not None:
@@ -154,7 +155,7 @@ def load_motion(path: str | Path) -> Motion:
                               "(a scene grid needs its origin and voxel size; see docs/formats.md)")
         scene = SceneGrid(z["scene_occupancy"], z["scene_origin"], float(z["scene_voxel"]),
                           z.get("scene_features", None))
-    get = {k: (z.get(k, None)) for k in ("bones", "joints", "observers", "T_world_observer")}
+    get = {k: (z.get(k, None)) for k in ("bones", "joints", "observers", "T_world_observer", "context")}
     return Motion(name=str(z["name"]) if "name" in z else path.stem, timestamps=z["timestamps"],
                   T_world_agent=z["T_world_agent"], scene=scene, source=str(path), **get)
 
@@ -218,7 +219,8 @@ def resample(m: Motion, fps: float) -> Motion:
         bones=poses(m.bones) if m.bones is not None else None,
         joints=_lerp(m.timestamps, m.joints, t) if m.joints is not None else None,
         observers=_lerp(m.timestamps, m.observers, t) if m.observers is not None else None,
-        T_world_observer=poses(m.T_world_observer) if m.T_world_observer is not None else None)
+        T_world_observer=poses(m.T_world_observer) if m.T_world_observer is not None else None,
+        context=_lerp(m.timestamps, m.context.astype(np.float32), t) if m.context is not None else None)
 
 
 def _lerp(src_t: np.ndarray, values: np.ndarray, t: np.ndarray) -> np.ndarray:

@@ -39,7 +39,8 @@ def load_split(d: DataConfig) -> tuple[list[Motion], list[Motion]]:
     if d.dataset == "eth-ucy":
         train_files, test_files = eth_ucy.split(d.scene, d.root or SHARED / "eth-ucy")
         read = lambda files: [m for f in files
-                              for m in eth_ucy.read_tracks(f, d.max_observers, heading_steps=d.heading_steps)]
+                              for m in eth_ucy.read_tracks(f, d.max_observers, heading_steps=d.heading_steps,
+                                                         history=d.history)]
         return read(train_files), read(test_files)
     if d.dataset == "dog":
         train, test = [], []

@@ -96,6 +96,7 @@ class Windows:
     frame: np.ndarray  # (N,) the current frame t
     scenes: list  # per motion: SceneGrid or None
     body_kind: str  # "bones", "joints" or "none"
+    context: np.ndarray | None = None  # (N, ...) float16: the motions' ``context`` at the current frame
 
     def __len__(self) -> int:
         return len(self.frame)
@@ -107,21 +108,34 @@ class Windows:
     def take(self, idx) -> Windows:
         idx = np.asarray(idx)
         return Windows(self.past[idx], self.path[idx], self.body[idx], self.observer[idx], self.T_world_ego[idx],
-                       self.T_world_now[idx], self.motion[idx], self.frame[idx], self.scenes, self.body_kind)
+                       self.T_world_now[idx], self.motion[idx], self.frame[idx], self.scenes, self.body_kind,
+                       None if self.context is None else self.context[idx])
 
 
 def make_windows(motions: list[Motion], spec: WindowSpec, max_observers: int = 1) -> Windows:
     """All windows (every ``spec.stride`` frames) of ``motions``, after checking each one."""
-    parts, kinds = [], set()
+    parts, kinds, contexts = [], set(), []
     for i, m in enumerate(motions):
         check_motion(m, spec.fps, spec.frames)
         kinds.add("bones" if m.bones is not None else "joints" if m.joints is not None else "none")
         t = np.arange(spec.past - 1, len(m) - spec.future, spec.stride)
         parts.append(_encode_motion(m, t, spec, max_observers) + (np.full(len(t), i), t))
+        contexts.append(None if m.context is None else m.context[t])
     if len(kinds) > 1:
         raise ValueError(f"motions mix body kinds {sorted(kinds)}; train on one kind at a time")
     cols = [np.concatenate(c) for c in zip(*parts)]
-    return Windows(*cols[:6], cols[6], cols[7], [m.scene for m in motions], kinds.pop())
+    return Windows(*cols[:6], cols[6], cols[7], [m.scene for m in motions], kinds.pop(), _contexts(contexts, motions))
+
+
+def _contexts(contexts: list, motions: list[Motion]) -> np.ndarray | None:
+    """The windows' context features, one array (None where no motion has any; all or none must)."""
+    missing = [m.source or m.name for m, c in zip(motions, contexts) if c is None]
+    if len(missing) == len(motions):
+        return None
+    if missing:
+        raise ValueError(f"{missing[0]} and {len(missing) - 1} other motion(s) have no context features where "
+                         "the others have: give every motion the same features, or none")
+    return np.concatenate(contexts).astype(np.float16)
 
 
 def window_at(m: Motion, t: int, spec: WindowSpec, max_observers: int = 1) -> Windows:
@@ -134,7 +148,8 @@ def window_at(m: Motion, t: int, spec: WindowSpec, max_observers: int = 1) -> Wi
     padded = replace(m.frames(idx), timestamps=m.timestamps[0] + np.arange(len(idx)) / spec.fps)
     kind = "bones" if m.bones is not None else "joints" if m.joints is not None else "none"
     cols = _encode_motion(padded, np.array([t]), spec, max_observers)
-    return Windows(*cols, np.zeros(1, int), np.array([t]), [m.scene], kind)
+    context = None if m.context is None else m.context[[t]].astype(np.float16)
+    return Windows(*cols, np.zeros(1, int), np.array([t]), [m.scene], kind, context)
 
 
 def _encode_motion(m: Motion, t: np.ndarray, spec: WindowSpec, max_observers: int):

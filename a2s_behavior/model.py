@@ -17,7 +17,7 @@ from a2s_behavior.cluster import kmeans
 from a2s_behavior.config import BehaviorConfig
 from a2s_behavior.diffusion import Diffusion
 from a2s_behavior.encode import place_of
-from a2s_behavior.nets import MLP, ControlUNet1D, GoalDenoiser, SceneEncoder
+from a2s_behavior.nets import MLP, ControlUNet1D, GoalDenoiser, MapEncoder, SceneEncoder
 from a2s_slam.errors import A2SError
 
 
@@ -37,17 +37,20 @@ class Normalizer(nn.Module):
 
 
 class Codes(nn.Module):
-    """ω = [ω_s, ω_o, ω_p] (and ω_w, the world pose, where ``model.use_place``), each part switchable (an
-    ablation drops it); at least one dimension."""
+    """ω = [ω_s, ω_o, ω_p] (and ω_w, the world pose, where ``model.use_place``; ω_h, the history map, where
+    ``data.history``), each part switchable (an ablation drops it); at least one dimension."""
 
-    def __init__(self, cfg: BehaviorConfig, past_dim: int, observer_dim: int, scene_channels: int):
+    def __init__(self, cfg: BehaviorConfig, past_dim: int, observer_dim: int, scene_channels: int,
+                 context_channels: int = 0):
         super().__init__()
         m, d = cfg.model, cfg.model.code_dim
         self.scene = SceneEncoder(scene_channels, d) if m.use_scene else None
         self.observer = MLP(observer_dim, d) if m.use_observer else None
         self.past = MLP(past_dim, d) if m.use_past else None
         self.place = MLP(4, d) if m.use_place else None
-        self.dim = max(1, d * sum(x is not None for x in (self.scene, self.observer, self.past, self.place)))
+        self.history = MapEncoder(context_channels, d) if context_channels else None
+        parts = (self.scene, self.observer, self.past, self.place, self.history)
+        self.dim = max(1, d * sum(x is not None for x in parts))
 
     def forward(self, batch: dict) -> torch.Tensor:
         parts = []
@@ -59,6 +62,8 @@ class Codes(nn.Module):
             parts.append(self.past(batch["past"].flatten(1)))
         if self.place is not None:
             parts.append(self.place(batch["place"]))
+        if self.history is not None:
+            parts.append(self.history(batch["context"].float()))
         if not parts:
             return batch["past"].new_zeros(len(batch["past"]), 1)
         return torch.cat(parts, -1)
@@ -77,7 +82,8 @@ class BehaviorModel(nn.Module):
         self.norm = nn.ModuleDict({k: Normalizer(stats[f"{k}_mean"], stats[f"{k}_std"])
                                    for k in ("goal", "path", "body", "past", "observer") + ("place",) * m.use_place})
         F, D = self.future, len(self.body_keep)
-        make = lambda: Codes(cfg, int(stats["past_size"]), int(stats["observer_size"]), int(stats["scene_channels"]))
+        make = lambda: Codes(cfg, int(stats["past_size"]), int(stats["observer_size"]), int(stats["scene_channels"]),
+                             int(stats.get("context_channels", 0)))
         self.hypotheses = m.goal_hypotheses if self.method == "hierarchical" and m.goal_stage == "hypotheses" else 0
         self.path_head = bool(self.hypotheses) and m.path_stage == "hypotheses"
         stages = ("joint",) if self.method == "one_stage" else (
@@ -324,4 +330,9 @@ def window_stats(w, cfg: BehaviorConfig, scene_channels: int) -> dict:
     if cfg.model.use_place:
         place = place_of(w.T_world_now)
         stats["place_mean"], stats["place_std"] = place.mean(0), place.std(0)
+    if cfg.data.history:
+        if w.context is None or w.context.ndim != 4:
+            raise A2SError(f"data.history is on but the {cfg.data.dataset} windows have no history map (only the "
+                           "eth-ucy adapter makes one): set data.history=false")
+        stats["context_channels"] = w.context.shape[1]
     return stats

@@ -2,6 +2,7 @@
 
 - ``MLP``: a generic encoder of a flattened past (ω_o: the observer's, ω_p: the agent's).
 - ``SceneEncoder``: a small strided 3-D CNN over the ego-centric voxel crop (ω_s).
+- ``MapEncoder``: its 2-D sibling over an ego-centric map (ω_h: ETH/UCY's history map).
 - ``GoalDenoiser``: ε-prediction for a goal vector, a residual MLP conditioned on the embedding.
 - ``ControlUNet1D``: ε-prediction for a sequence (a path, or a body motion), a 1-D temporal UNet,
   optionally with a ControlNet-style branch that reads a control sequence (the goal broadcast
@@ -55,25 +56,41 @@ class MLP(nn.Module):
         return self.net(x.flatten(1))
 
 
-class SceneEncoder(nn.Module):
+class _StridedEncoder(nn.Module):
+    """Stride-2 convolutions (3 × 3, SiLU) of ``channels``, an adaptive average pooling to ``pooled``
+    cells, then a Linear to ``out_dim``."""
+
+    def __init__(self, conv, pool, pooled: tuple[int, ...], in_channels: int, out_dim: int, channels: tuple[int, ...]):
+        super().__init__()
+        mods: list[nn.Module] = []
+        c = in_channels
+        for c_out in channels:
+            mods += [conv(c, c_out, 3, stride=2, padding=1), nn.SiLU()]
+            c = c_out
+        mods.append(pool(pooled))
+        self.conv = nn.Sequential(*mods)
+        self.out = nn.Linear(c * math.prod(pooled), out_dim)
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.out(self.conv(x).flatten(1))
+
+
+class SceneEncoder(_StridedEncoder):
     """Voxel crop (B, C, X, Y, Z) → (B, out_dim): three stride-2 Conv3d (8-16-32 channels, SiLU),
     an adaptive average pooling to a fixed 4 × 4 × 1 grid (any input size works; a coarse layout of
     where the obstacles are around the agent survives, which a single global average would lose),
     then a Linear."""
 
     def __init__(self, in_channels: int, out_dim: int = 64, channels: tuple[int, ...] = (8, 16, 32)):
-        super().__init__()
-        mods: list[nn.Module] = []
-        c = in_channels
-        for c_out in channels:
-            mods += [nn.Conv3d(c, c_out, 3, stride=2, padding=1), nn.SiLU()]
-            c = c_out
-        mods.append(nn.AdaptiveAvgPool3d((4, 4, 1)))
-        self.conv = nn.Sequential(*mods)
-        self.out = nn.Linear(c * 16, out_dim)
+        super().__init__(nn.Conv3d, nn.AdaptiveAvgPool3d, (4, 4, 1), in_channels, out_dim, channels)
 
-    def forward(self, x: Tensor) -> Tensor:
-        return self.out(self.conv(x).flatten(1))
+
+class MapEncoder(_StridedEncoder):
+    """Ego-centric map (B, C, H, W) → (B, out_dim): two stride-2 Conv2d (16-32 channels, SiLU), an
+    adaptive average pooling to 4 × 4, then a Linear."""
+
+    def __init__(self, in_channels: int, out_dim: int = 64, channels: tuple[int, ...] = (16, 32)):
+        super().__init__(nn.Conv2d, nn.AdaptiveAvgPool2d, (4, 4), in_channels, out_dim, channels)
 
 
 class GoalDenoiser(nn.Module):

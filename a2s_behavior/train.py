@@ -52,6 +52,8 @@ class Batches:
         out = {k: torch.from_numpy(getattr(w, k)[idx]) for k in ("past", "path", "body", "observer")}
         out["goal"] = out["path"][:, -1, :3].clone()
         out["place"] = torch.from_numpy(place_of(w.T_world_now[idx]))
+        if w.context is not None:
+            out["context"] = torch.from_numpy(w.context[idx])
         if self.use_scene:
             if self.cache is None:
                 out["scene"] = crop_scenes(w, idx, self.spec, self.channels)
@@ -110,11 +112,11 @@ def train(cfg: BehaviorConfig, windows: Windows, out_dir: str | Path, resume: bo
     if cfg.train.augments:
         m = cfg.model
         refused = [why for why, on in (("model.use_scene", m.use_scene), ("model.use_place", m.use_place),
-                                       ("model.frame=world", m.frame == "world"),
+                                       ("data.history", cfg.data.history), ("model.frame=world", m.frame == "world"),
                                        ("a body in the data", windows.body.shape[-1] > 0)) if on]
         if refused:
             raise A2SError("train.mirror and train.speed_scale flip and scale a window about its ego frame, which "
-                           "a scene, a world place, the world frame or a skeleton does not allow "
+                           "a scene, a world place, a history map, the world frame or a skeleton does not allow "
                            f"({', '.join(refused)}): turn those off, or set train.mirror=false and train.speed_scale=1")
     torch.manual_seed(cfg.train.seed)
     batches = Batches(windows, spec, cfg.model.use_scene)
@@ -165,7 +167,8 @@ def data_digest(w: Windows) -> str:
     h = hashlib.blake2b(digest_size=8)
     grids = [a for s in {id(s): s for s in w.scenes if s is not None}.values()
              for a in (s.channels(), np.asarray(s.origin, float), np.float64(s.voxel))]
-    for a in (w.past, w.path, w.body, w.observer, w.T_world_ego, w.T_world_now, w.motion, w.frame, *grids):
+    context = () if w.context is None else (w.context,)
+    for a in (w.past, w.path, w.body, w.observer, w.T_world_ego, w.T_world_now, w.motion, w.frame, *grids, *context):
         a = np.ascontiguousarray(a)
         h.update(f"{a.dtype}{a.shape}".encode())
         h.update(a.data)

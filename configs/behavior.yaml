@@ -13,6 +13,7 @@ data:
   crop_voxel: 0.2
   root: null
   scene: eth
+  history: false  # ω_h (eth-ucy): where the file's pedestrians have been seen so far (docs/behavior.md)
   heading_steps: 1
   videos: 200
   frames: 600

@@ -168,24 +168,117 @@ def _nearest_others(table: _Table, max_others: int) -> tuple[np.ndarray, np.ndar
     return index, values
 
 
-def read_tracks(path: str | Path, max_others: int = 8, dt: float = DT, heading_steps: int = 1) -> list[Motion]:
+# The history map (``read_tracks(history=True)``): HISTORY_CELLS x HISTORY_CELLS cells of HISTORY_CELL_M
+# metres in the pedestrian's ego frame, from HISTORY_BEHIND metres behind it; the file's rows binned on a
+# world grid of the same cell size.
+HISTORY_CELLS = 16
+HISTORY_CELL_M = 0.75
+HISTORY_BEHIND = 3.0
+HISTORY_DIRECTIONS = 8  # bins of the direction of motion, 45 degrees each
+
+
+def history_maps(table: _Table, yaw: np.ndarray, dt: float = DT) -> tuple[np.ndarray, np.ndarray]:
+    """``(index, values)``: ``values[index[k, j]]`` (1 + HISTORY_DIRECTIONS, H, W) float16 is, at step k for
+    pedestrian j, where the file's pedestrians have been seen at steps 0..k (never later), cropped in that
+    pedestrian's ego frame (x forward from ``-HISTORY_BEHIND`` m, y to its left, centred). Channel 0: the
+    rows' density, log(1 + n) over log(1 + the busiest cell's n); channel 1 + e: the same for the rows
+    moving (backward differences, faster than ``STILL_SPEED``) in the direction e × 45° from the ego x axis
+    (bins of the world direction, turned by the pedestrian's heading with linear interpolation), so that
+    two opposite streams on one pavement stay apart. ``yaw`` (steps, pedestrians) is each pedestrian's
+    heading (NaN absent). Zero outside the file's extent; ``index`` is -1 where the pedestrian is absent."""
+    xy = table.xy
+    K, P = xy.shape[:2]
+    D = HISTORY_DIRECTIONS
+    seen = np.isfinite(xy[..., 0])
+    # cells on multiples of the cell size, so that no cell depends on where later rows reach
+    lo = (np.floor(np.nanmin(xy.reshape(-1, 2), 0) / HISTORY_CELL_M) - 1) * HISTORY_CELL_M
+    shape = tuple(np.ceil((np.nanmax(xy.reshape(-1, 2), 0) - lo) / HISTORY_CELL_M).astype(int) + 2)
+    counts = np.zeros(shape + (1 + D,))  # all rows, then by the world direction of motion
+    vel = np.full_like(xy, np.nan)
+    vel[1:] = (xy[1:] - xy[:-1]) / dt
+    direction = np.round(np.nan_to_num(np.arctan2(vel[..., 1], vel[..., 0])) / (2 * np.pi / D)).astype(np.int64) % D
+    moving = np.hypot(vel[..., 0], vel[..., 1]) > STILL_SPEED  # False where NaN
+    n = HISTORY_CELLS
+    axis = (np.arange(n) + 0.5) * HISTORY_CELL_M
+    local = np.stack(np.meshgrid(axis - HISTORY_BEHIND, axis - n * HISTORY_CELL_M / 2, indexing="ij"), -1)
+    index = np.full((K, P), -1, dtype=np.int64)
+    index[seen] = np.arange(int(seen.sum()))
+    out = np.zeros((int(seen.sum()), 1 + D, n, n), np.float16)
+    for k in range(K):
+        j = np.nonzero(seen[k])[0]
+        if not len(j):
+            continue
+        go = moving[k, j]
+        _splat(counts, (xy[k, j] - lo) / HISTORY_CELL_M - 0.5, np.zeros(len(j), int))
+        _splat(counts, (xy[k, j[go]] - lo) / HISTORY_CELL_M - 0.5, 1 + direction[k, j[go]])
+        density = np.log1p(counts) / np.log1p(counts[..., 0].max())
+        c, s = np.cos(yaw[k, j]), np.sin(yaw[k, j])
+        R = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)  # (J, 2, 2) ego -> world
+        pts = np.einsum("jab,uvb->juva", R, local) + xy[k, j, None, None]  # crop cells in the world
+        crop = _bilinear(density, (pts - lo) / HISTORY_CELL_M - 0.5)  # (J, n, n, 1 + D); cell centres at integers
+        shift = yaw[k, j] / (2 * np.pi / D)  # ego bin e is world bin e + shift
+        i0 = np.floor(shift).astype(int)
+        f = (shift - i0)[:, None, None, None]
+        bins = (np.arange(D)[None] + i0[:, None]) % D  # (J, D)
+        world = crop[..., 1:]
+        ego = (1 - f) * np.take_along_axis(world, bins[:, None, None], -1) \
+            + f * np.take_along_axis(world, ((bins + 1) % D)[:, None, None], -1)
+        out[index[k, j]] = np.moveaxis(np.concatenate([crop[..., :1], ego], -1), -1, 1)
+    return index, out
+
+
+def _splat(grid: np.ndarray, g: np.ndarray, channel: np.ndarray) -> None:
+    """Add one count per point at fractional cell indices ``g`` (N, 2) into ``grid`` (X, Y, C), shared
+    bilinearly among the four nearest cell centres (``_bilinear``'s inverse: no half-cell offset)."""
+    i0 = np.floor(g).astype(int)
+    f = g - i0
+    for dx in (0, 1):
+        for dy in (0, 1):
+            w = (f[:, 0] if dx else 1 - f[:, 0]) * (f[:, 1] if dy else 1 - f[:, 1])
+            np.add.at(grid, (i0[:, 0] + dx, i0[:, 1] + dy, channel), w)
+
+
+def _bilinear(grid: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """``grid`` (X, Y, C) sampled at fractional cell indices ``g`` (..., 2); zero outside."""
+    i0 = np.floor(g).astype(int)
+    f = g - i0
+    out = 0.0
+    for dx in (0, 1):
+        for dy in (0, 1):
+            i, j = i0[..., 0] + dx, i0[..., 1] + dy
+            ok = (i >= 0) & (i < grid.shape[0]) & (j >= 0) & (j < grid.shape[1])
+            w = (f[..., 0] if dx else 1 - f[..., 0]) * (f[..., 1] if dy else 1 - f[..., 1]) * ok
+            out = out + w[..., None] * grid[np.clip(i, 0, grid.shape[0] - 1), np.clip(j, 0, grid.shape[1] - 1)]
+    return out
+
+
+def read_tracks(path: str | Path, max_others: int = 8, dt: float = DT, heading_steps: int = 1,
+                history: bool = False) -> list[Motion]:
     """One ``Motion`` per pedestrian per run of consecutive steps, in pedestrian-id order; named
     ``<file stem>/ped<id>_<run>``. Timestamps ``frame_id / step * dt`` seconds; observers (N, max_others, 3);
-    headings from the last ``heading_steps`` steps (``heading_from_velocity``)."""
+    headings from the last ``heading_steps`` steps (``heading_from_velocity``); with ``history``, each
+    frame's ``context`` is its ``history_maps`` crop (9, H, W)."""
     table = _Table(path)
     index, others = _nearest_others(table, max_others)
     stem = Path(path).stem
+    yaws = np.full(table.xy.shape[:2], np.nan)
+    for j in range(len(table.ids)):
+        for a, b in table.runs(j):
+            t = table.frame_of(np.arange(a, b)) / table.step * dt
+            yaws[a:b, j] = heading_from_velocity(table.xy[a:b, j], t, STILL_SPEED, heading_steps)
+    maps = history_maps(table, yaws, dt) if history else None
     out = []
     for j, pid in enumerate(table.ids):
         for run, (a, b) in enumerate(table.runs(j)):
             xy = table.xy[a:b, j]
             t = table.frame_of(np.arange(a, b)) / table.step * dt
-            yaw = heading_from_velocity(xy, t, STILL_SPEED, heading_steps)
+            yaw = yaws[a:b, j]
             obs = np.concatenate([others[index[a:b, j]], np.zeros((b - a, max_others, 1))], axis=-1)
             obs[np.isnan(obs[..., 0]), 2] = np.nan
             out.append(Motion(name=f"{stem}/ped{pid}_{run}", timestamps=t,
                               T_world_agent=planar_pose(np.c_[xy, np.zeros(b - a)], yaw),
-                              observers=obs, source=str(path)))
+                              observers=obs, source=str(path),
+                              context=None if maps is None else maps[1][maps[0][a:b, j]]))
     return out
 
 

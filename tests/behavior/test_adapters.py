@@ -126,12 +126,40 @@ def test_eth_ucy_windows_see_no_future(tmp_path):
     w = []
     for name, a in (("walked", xy), ("bent", bent)):
         (tmp_path / f"{name}.txt").write_text(rows(a))
-        w.append(make_windows(eth_ucy.read_tracks(tmp_path / f"{name}.txt")[:1], spec, max_observers=1))
+        w.append(make_windows(eth_ucy.read_tracks(tmp_path / f"{name}.txt", history=True)[:1], spec, max_observers=1))
     t = 19  # the last observed step of the first window whose future is changed
     i = int(np.nonzero(w[0].frame == t)[0][0])
-    for key in ("past", "observer", "T_world_ego"):
+    for key in ("past", "observer", "T_world_ego", "context"):
         np.testing.assert_allclose(getattr(w[1], key)[i], getattr(w[0], key)[i], atol=1e-9, err_msg=key)
     assert not np.allclose(w[1].path[i], w[0].path[i])
+
+
+def test_eth_ucy_history_map_shows_where_and_which_way_others_walked(tmp_path):
+    """Pedestrian 1 walks along world +x (y = 0) at steps 0-24; pedestrian 2 walks the same line at steps
+    30-54 and pedestrian 3 crosses it along world +y at x = 6. For 2, the trail lies straight ahead in its
+    map and moves its way (ego bin 0); for 3 it lies across its path, moving from its left to its right
+    (bin 6 of 8, 270 degrees). Before step 30 nobody but 1 has been seen, and nothing ahead of 1 appears in its map."""
+    lines = []
+    for k in range(25):
+        lines.append(f"{10 * k}\t1\t{0.4 * k}\t0.0")
+    for k in range(25):
+        lines.append(f"{10 * (30 + k)}\t2\t{0.4 * k}\t0.0")
+        lines.append(f"{10 * (30 + k)}\t3\t6.0\t{-5.0 + 0.4 * k}")
+    (tmp_path / "walks.txt").write_text("\n".join(lines) + "\n")
+    one, two, three = eth_ucy.read_tracks(tmp_path / "walks.txt", history=True)
+    n, cell = eth_ucy.HISTORY_CELLS, eth_ucy.HISTORY_CELL_M
+    row = lambda x: int((x + eth_ucy.HISTORY_BEHIND) // cell)  # the cell of ego x (forward), y = 0
+    mid = n // 2
+    assert two.context.shape == (25, 1 + eth_ucy.HISTORY_DIRECTIONS, n, n)
+    ahead = two.context[2].astype(float)  # at x = 0.8 m: 1's trail from there to 9.6 m
+    assert ahead[0, row(3.0), mid - 1: mid + 1].min() > 0.5 and ahead[0, row(3.0), :mid - 2].max() == 0
+    assert ahead[1, row(3.0), mid - 1] > 0.5 and ahead[2:, row(3.0)].max() < 0.05
+    across = three.context[12].astype(float)  # at (6, -0.2), facing +y: the trail crosses 0.2 m ahead
+    stream = across[:, row(0.2), mid + 2:]  # to its left (ego y > 0, world x < 6), where 1 came from
+    assert stream[0].min() > 0.3 and stream[7].min() > 0.3  # the 1 + 6 channel: moving to its right
+    assert np.delete(stream, [0, 7], axis=0).max() < 0.05
+    # pedestrian 1 at step 10 (x = 4 m) sees only its own past: nothing ahead of it
+    assert one.context[10, 0, row(1.2):].max() == 0 and one.context[10, 0, row(-1.0), mid - 1] > 0
 
 
 @pytest.mark.parametrize("stem", ["crowds_zara02", "students001"])

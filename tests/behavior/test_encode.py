@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -94,7 +96,12 @@ def test_save_load_round_trip(tmp_path, motions):
     m = motions[0]
     back = load_motion(save_motion(m, tmp_path / "m.npz"))
     assert np.array_equal(back.bones, m.bones) and np.array_equal(back.scene.occupancy, m.scene.occupancy)
-    assert back.name == m.name and back.source == str(tmp_path / "m.npz")
+    assert back.name == m.name and back.source == str(tmp_path / "m.npz") and back.context is None
+    mapped = replace(m, context=np.random.default_rng(0).random((len(m), 2, 4, 4)).astype(np.float16))
+    back = load_motion(save_motion(mapped, tmp_path / "mapped.npz"))
+    assert np.array_equal(back.context, mapped.context) and back.context.dtype == np.float16
+    w = make_windows([back], WindowSpec(past=4, future=8))  # each window's map is its current frame's
+    assert np.array_equal(w.context, mapped.context[w.frame])
 
 
 def test_hold_last_never_looks_ahead():

@@ -393,3 +393,31 @@ def test_place_code_tells_apart_two_places_with_the_same_ego_past(setup, tmp_pat
         errors[use_place] = (path - torch.from_numpy(two.path[..., :3])).norm(dim=-1).mean().item()
     assert errors[False] > 0.6  # about half of the 1.5 m for every window
     assert errors[True] < 0.25
+
+
+def test_history_map_tells_apart_two_ego_pasts_with_other_histories(setup, tmp_path):
+    """The same ego past twice, each with its own future (the second 1.5 m to the agent's left) and its
+    own history map (others seen ahead-left in the second): from the past alone a one-hypothesis head
+    splits the difference; with ω_h (``data.history``) it predicts each one's path. Without maps in the
+    windows, data.history is refused with a message."""
+    _cfg, w, _, _ = setup
+    two = w.take(np.r_[0:4, 0:4])
+    two.body = two.body[..., :0]
+    two.path[4:, :, 1] += 1.5
+    two.context = np.zeros((8, 9, 16, 16), np.float16)
+    two.context[4:, 0, 8:, 10:] = 1.0
+    errors = {}
+    for history in (False, True):
+        c = BehaviorConfig.model_validate({**TINY, "data": {**TINY["data"], "history": history},
+                                           "model": {**TINY["model"], "goal_stage": "hypotheses",
+                                                     "path_stage": "hypotheses", "goal_hypotheses": 1,
+                                                     "use_scene": False, "use_observer": False}})
+        model = train(c, two, tmp_path / str(history))
+        assert (model.codes.history is not None) == history
+        b = Batches(two, c.data.spec(), False)(np.arange(8))
+        path = model.sample(b, 1, torch.Generator().manual_seed(1))["path"][:, 0, :, :3]
+        errors[history] = (path - torch.from_numpy(two.path[..., :3])).norm(dim=-1).mean().item()
+    assert errors[False] > 0.6  # about half of the 1.5 m for every window
+    assert errors[True] < 0.25
+    with pytest.raises(A2SError, match="no history map"):
+        train(c, w, tmp_path / "none")
