@@ -114,6 +114,10 @@ class TrainConfig(StrictModel):
     speed_scale: float = Field(1.0, ge=1.0, description="scale each window's positions (past, future, "
                                "observers) by a log-uniform factor in [1/s, s]: the same path walked "
                                "faster or slower (1: off)")
+    clutter: float = Field(0.0, ge=0, le=1, description="data.history: overlay each window's history map, "
+                           "with this probability, with another training window's (their cellwise maximum), so "
+                           "that the head learns that a map may hold more than bears on its path, as a crowd's "
+                           "does (0: off)")
 
     @property
     def augments(self) -> bool:

@@ -86,6 +86,16 @@ def augment(batch: dict, cfg: BehaviorConfig, rng: np.random.Generator) -> dict:
     return out
 
 
+def clutter(batch: dict, batches: Batches, n: int, cfg: BehaviorConfig, rng: np.random.Generator) -> dict:
+    """``cfg.train.clutter``: each window's history map, with that probability, overlaid (cellwise
+    maximum) with the map of another of the ``n`` training windows."""
+    if not cfg.train.clutter:
+        return batch
+    other = batches(rng.choice(n, len(batch["context"])))["context"]
+    pick = torch.from_numpy(rng.random(len(other)) < cfg.train.clutter)[:, None, None, None]
+    return {**batch, "context": torch.where(pick, torch.maximum(batch["context"], other), batch["context"])}
+
+
 def optimizer(params, cfg: BehaviorConfig):
     """AdamW and its one-cycle schedule over ``cfg.train.steps`` (warm-up 5 %, cosine decay). Under 40
     steps the warm-up is two steps (torch divides by zero when it is exactly one, as 5 % of 20 is), and
@@ -118,6 +128,9 @@ def train(cfg: BehaviorConfig, windows: Windows, out_dir: str | Path, resume: bo
             raise A2SError("train.mirror and train.speed_scale flip and scale a window about its ego frame, which "
                            "a scene, a world place, a history map, the world frame or a skeleton does not allow "
                            f"({', '.join(refused)}): turn those off, or set train.mirror=false and train.speed_scale=1")
+    if cfg.train.clutter and not cfg.data.history:
+        raise A2SError(f"train.clutter={cfg.train.clutter:g} overlays history maps, but data.history is off: "
+                       "turn it on, or set train.clutter=0")
     torch.manual_seed(cfg.train.seed)
     batches = Batches(windows, spec, cfg.model.use_scene)
     model = BehaviorModel(cfg, window_stats(windows, cfg, batches.channels))
@@ -140,7 +153,8 @@ def train(cfg: BehaviorConfig, windows: Windows, out_dir: str | Path, resume: bo
     with progress() as bar:
         task = bar.add_task(f"train {cfg.model.method}", total=cfg.train.steps, completed=step)
         while step < cfg.train.steps:
-            losses = model.loss(augment(batches(rng.choice(len(windows), cfg.train.batch)), cfg, rng))
+            losses = model.loss(clutter(augment(batches(rng.choice(len(windows), cfg.train.batch)), cfg, rng),
+                                        batches, len(windows), cfg, rng))
             total = sum(losses.values())
             opt.zero_grad(set_to_none=True)
             total.backward()

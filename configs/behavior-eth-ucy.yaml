@@ -8,6 +8,9 @@ data:
   stride: 1
   max_observers: 8
   scene: eth
+  # ω_h: where the file's pedestrians have been seen so far (chosen on the training files, BENCHMARKS.md:
+  # with train.clutter 0.5, four held-out scenes 0.162 / 0.274 against 0.170 / 0.295 without it)
+  history: true
 model:
   use_scene: false  # ETH/UCY has no scene grid
   # chosen on the training files (bench_behavior.py eth-ucy-val, BENCHMARKS.md): 20 goal hypotheses trained
@@ -23,6 +26,7 @@ model:
 train:
   steps: 6000
   batch: 256
+  clutter: 0.5  # half the training maps overlaid with another window's: without it univ's crowd fails (0.582 FDE)
 eval:
   sampler: ddim
   k: 20

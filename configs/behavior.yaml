@@ -59,6 +59,7 @@ train:
   checkpoint_every: 500
   mirror: false  # flip windows left-right at random (data without a scene or a body only)
   speed_scale: 1.0  # scale windows' positions by a log-uniform factor in [1/s, s] (1: off)
+  clutter: 0.0  # data.history: overlay a window's map with another's, with this probability (0: off)
 eval:
   k: 16
   trials: 12

@@ -15,7 +15,17 @@ from a2s_behavior.encode import make_windows
 from a2s_behavior.evaluate import evaluate
 from a2s_behavior.model import _best_of, _best_path
 from a2s_behavior.nets import MLP, GoalDenoiser
-from a2s_behavior.train import Batches, _trained_as, augment, data_digest, load, optimizer, train, training_hash
+from a2s_behavior.train import (
+    Batches,
+    _trained_as,
+    augment,
+    clutter,
+    data_digest,
+    load,
+    optimizer,
+    train,
+    training_hash,
+)
 from a2s_slam.errors import A2SError
 
 TINY = {"data": {"past": 4, "future": 12, "crop_cells": [16, 16, 4], "crop_voxel": 0.2},
@@ -421,3 +431,25 @@ def test_history_map_tells_apart_two_ego_pasts_with_other_histories(setup, tmp_p
     assert errors[True] < 0.25
     with pytest.raises(A2SError, match="no history map"):
         train(c, w, tmp_path / "none")
+
+
+def test_clutter_overlays_another_windows_map(setup, tmp_path):
+    """train.clutter: a window's map becomes its cellwise maximum with another training window's, as
+    often as asked; never without data.history."""
+    cfg, w, _, _ = setup
+    w = w.take(np.arange(4))
+    w.context = np.zeros((4, 9, 16, 16), np.float16)
+    for i in range(4):
+        w.context[i, 0, i] = 1.0  # window i: row i of its map
+    b = Batches(w, cfg.data.spec(), False)
+    batch = b(np.arange(4))
+    rows = {}
+    for p in (0.0, 1.0):
+        c = BehaviorConfig.model_validate({**TINY, "data": {**TINY["data"], "history": True},
+                                           "train": {**TINY["train"], "clutter": p}})
+        out = clutter(batch, b, 4, c, np.random.default_rng(0))["context"]
+        assert (out >= batch["context"]).all() and out.max() == 1  # its own map stays, nothing is added
+        rows[p] = (out[:, 0, :4].amax(-1) > 0).sum().item()  # the rows set, over the four maps
+    assert rows[0.0] == 4 and rows[1.0] > 4  # untouched; each overlaid with a random window's (some with another's)
+    with pytest.raises(A2SError, match="data.history is off"):
+        train(BehaviorConfig.model_validate({**TINY, "train": {**TINY["train"], "clutter": 0.5}}), w, tmp_path)
