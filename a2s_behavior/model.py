@@ -332,7 +332,8 @@ def window_stats(w, cfg: BehaviorConfig, scene_channels: int) -> dict:
         stats["place_mean"], stats["place_std"] = place.mean(0), place.std(0)
     if cfg.data.history:
         if w.context is None or w.context.ndim != 4:
-            raise A2SError(f"data.history is on but the {cfg.data.dataset} windows have no history map (only the "
-                           "eth-ucy adapter makes one): set data.history=false")
+            raise A2SError(f"data.history is on but the {cfg.data.dataset} windows have no history map (the eth-ucy "
+                           "adapter makes one; a motion file carries one as 'context', (N, C, H, W)): set "
+                           "data.history=false")
         stats["context_channels"] = w.context.shape[1]
     return stats

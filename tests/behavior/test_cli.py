@@ -108,7 +108,10 @@ def test_predict_writes_every_standard_window_and_samples_as_told(tmp_path, caps
     """ETH/UCY hotel (1,197 test windows); a given checkpoint samples with the config's
     sampling keys (the goal pool here, of a goal denoiser), not with those it was trained beside."""
     root = need(DATA / "eth-ucy")
-    common = ["--set", "data.scene=hotel", "--set", f"data.root={root}", *ETH_TINY]
+    # without the history maps (the config's), whose building for every file would be most of this test's time;
+    # tests/behavior/test_adapters.py tests them
+    common = ["--set", "data.scene=hotel", "--set", f"data.root={root}", "--set", "data.history=false",
+              "--set", "train.clutter=0", *ETH_TINY]
     assert run(["train", "--out", str(tmp_path / "m"), "--config", "configs/behavior-eth-ucy.yaml", *common,
                 "--set", "diffusion.goal_pool=0", "--set", "model.goal_stage=diffusion",
                 "--set", "model.path_stage=diffusion"]) == 0  # pools need a goal denoiser
