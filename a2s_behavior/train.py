@@ -86,12 +86,12 @@ def augment(batch: dict, cfg: BehaviorConfig, rng: np.random.Generator) -> dict:
     return out
 
 
-def clutter(batch: dict, batches: Batches, n: int, cfg: BehaviorConfig, rng: np.random.Generator) -> dict:
+def clutter(batch: dict, windows: Windows, cfg: BehaviorConfig, rng: np.random.Generator) -> dict:
     """``cfg.train.clutter``: each window's history map, with that probability, overlaid (cellwise
-    maximum) with the map of another of the ``n`` training windows."""
+    maximum) with the map of another of the training ``windows``."""
     if not cfg.train.clutter:
         return batch
-    other = batches(rng.choice(n, len(batch["context"])))["context"]
+    other = torch.from_numpy(windows.context[rng.choice(len(windows), len(batch["context"]))])
     pick = torch.from_numpy(rng.random(len(other)) < cfg.train.clutter)[:, None, None, None]
     return {**batch, "context": torch.where(pick, torch.maximum(batch["context"], other), batch["context"])}
 
@@ -153,8 +153,8 @@ def train(cfg: BehaviorConfig, windows: Windows, out_dir: str | Path, resume: bo
     with progress() as bar:
         task = bar.add_task(f"train {cfg.model.method}", total=cfg.train.steps, completed=step)
         while step < cfg.train.steps:
-            losses = model.loss(clutter(augment(batches(rng.choice(len(windows), cfg.train.batch)), cfg, rng),
-                                        batches, len(windows), cfg, rng))
+            batch = augment(batches(rng.choice(len(windows), cfg.train.batch)), cfg, rng)
+            losses = model.loss(clutter(batch, windows, cfg, rng))
             total = sum(losses.values())
             opt.zero_grad(set_to_none=True)
             total.backward()

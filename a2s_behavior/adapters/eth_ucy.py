@@ -261,18 +261,16 @@ def read_tracks(path: str | Path, max_others: int = 8, dt: float = DT, heading_s
     table = _Table(path)
     index, others = _nearest_others(table, max_others)
     stem = Path(path).stem
+    times = table.frame_of(np.arange(len(table.xy))) / table.step * dt  # seconds of each step
     yaws = np.full(table.xy.shape[:2], np.nan)
     for j in range(len(table.ids)):
         for a, b in table.runs(j):
-            t = table.frame_of(np.arange(a, b)) / table.step * dt
-            yaws[a:b, j] = heading_from_velocity(table.xy[a:b, j], t, STILL_SPEED, heading_steps)
+            yaws[a:b, j] = heading_from_velocity(table.xy[a:b, j], times[a:b], STILL_SPEED, heading_steps)
     maps = history_maps(table, yaws, dt) if history else None
     out = []
     for j, pid in enumerate(table.ids):
         for run, (a, b) in enumerate(table.runs(j)):
-            xy = table.xy[a:b, j]
-            t = table.frame_of(np.arange(a, b)) / table.step * dt
-            yaw = yaws[a:b, j]
+            xy, t, yaw = table.xy[a:b, j], times[a:b], yaws[a:b, j]
             obs = np.concatenate([others[index[a:b, j]], np.zeros((b - a, max_others, 1))], axis=-1)
             obs[np.isnan(obs[..., 0]), 2] = np.nan
             out.append(Motion(name=f"{stem}/ped{pid}_{run}", timestamps=t,

@@ -447,7 +447,7 @@ def test_clutter_overlays_another_windows_map(setup, tmp_path):
     for p in (0.0, 1.0):
         c = BehaviorConfig.model_validate({**TINY, "data": {**TINY["data"], "history": True},
                                            "train": {**TINY["train"], "clutter": p}})
-        out = clutter(batch, b, 4, c, np.random.default_rng(0))["context"]
+        out = clutter(batch, w, c, np.random.default_rng(0))["context"]
         assert (out >= batch["context"]).all() and out.max() == 1  # its own map stays, nothing is added
         rows[p] = (out[:, 0, :4].amax(-1) > 0).sum().item()  # the rows set, over the four maps
     assert rows[0.0] == 4 and rows[1.0] > 4  # untouched; each overlaid with a random window's (some with another's)
