@@ -13,6 +13,7 @@ import numpy as np
 import torch
 from pydantic import ValidationError
 
+from a2s_behavior.adapters import eth_ucy
 from a2s_behavior.baselines import LocationPrior
 from a2s_behavior.config import BehaviorConfig
 from a2s_behavior.datasets import data_version
@@ -65,7 +66,8 @@ class Batches:
 
 def augment(batch: dict, cfg: BehaviorConfig, rng: np.random.Generator) -> dict:
     """``cfg.train``'s mirror and speed scaling applied to a batch from ``Batches`` (ego frame:
-    past and path (x, y, z, cos, sin), observers (x, y, z, present)); the goal follows the path."""
+    past and path (x, y, z, cos, sin), observers (x, y, z, present), history maps); the goal follows
+    the path."""
     t = cfg.train
     if not t.augments:
         return batch
@@ -83,6 +85,8 @@ def augment(batch: dict, cfg: BehaviorConfig, rng: np.random.Generator) -> dict:
     obs[..., :3] *= xyz[:, None, None]
     out["observer"] = obs
     out["goal"] = out["path"][:, -1, :3].clone()
+    if "context" in batch:
+        out["context"] = eth_ucy.mirror_and_scale_maps(batch["context"], flip, scale)
     return out
 
 
@@ -122,11 +126,11 @@ def train(cfg: BehaviorConfig, windows: Windows, out_dir: str | Path, resume: bo
     if cfg.train.augments:
         m = cfg.model
         refused = [why for why, on in (("model.use_scene", m.use_scene), ("model.use_place", m.use_place),
-                                       ("data.history", cfg.data.history), ("model.frame=world", m.frame == "world"),
+                                       ("model.frame=world", m.frame == "world"),
                                        ("a body in the data", windows.body.shape[-1] > 0)) if on]
         if refused:
             raise A2SError("train.mirror and train.speed_scale flip and scale a window about its ego frame, which "
-                           "a scene, a world place, a history map, the world frame or a skeleton does not allow "
+                           "a scene, a world place, the world frame or a skeleton does not allow "
                            f"({', '.join(refused)}): turn those off, or set train.mirror=false and train.speed_scale=1")
     if cfg.train.clutter and not cfg.data.history:
         raise A2SError(f"train.clutter={cfg.train.clutter:g} overlays history maps, but data.history is off: "
@@ -153,8 +157,8 @@ def train(cfg: BehaviorConfig, windows: Windows, out_dir: str | Path, resume: bo
     with progress() as bar:
         task = bar.add_task(f"train {cfg.model.method}", total=cfg.train.steps, completed=step)
         while step < cfg.train.steps:
-            batch = augment(batches(rng.choice(len(windows), cfg.train.batch)), cfg, rng)
-            losses = model.loss(clutter(batch, windows, cfg, rng))
+            batch = clutter(batches(rng.choice(len(windows), cfg.train.batch)), windows, cfg, rng)
+            losses = model.loss(augment(batch, cfg, rng))
             total = sum(losses.values())
             opt.zero_grad(set_to_none=True)
             total.backward()

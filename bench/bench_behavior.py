@@ -30,7 +30,8 @@ sys.path.insert(0, str(ROOT))
 os.chdir(ROOT)
 from a2s_behavior import datasets
 from a2s_behavior.adapters import synthetic
-from a2s_behavior.adapters.eth_ucy import SCENES
+from a2s_behavior.adapters.eth_ucy import SCENES, read_tracks
+from a2s_behavior.adapters.eth_ucy import split as scene_files
 from a2s_behavior.cli import fit, keyed_test_windows, table, test_windows, usable_motions, windows_of
 from a2s_behavior.config import BehaviorConfig, variant
 from a2s_behavior.encode import heading_in, to_frame
@@ -103,6 +104,11 @@ def eth_ucy(args, cfg):
         c = cfg.model_copy(deep=True)
         c.data.scene = scene
         train, test = datasets.load_split(c.data)
+        scale = args.eth_test_scale if scene == "eth" else 1.0
+        if scale != 1.0:  # MID's convention: eth's test file shrunk, the errors divided back to metres
+            test = [m for f in scene_files(scene, c.data.root or datasets.SHARED / "eth-ucy")[1]
+                    for m in read_tracks(f, c.data.max_observers, heading_steps=c.data.heading_steps,
+                                         history=c.data.history, scale=scale)]
         t0 = time.time()
         model = fit(c, model_dir(WORK / "behavior-eth-ucy", scene, c), train)
         t_train = time.time() - t0
@@ -112,12 +118,12 @@ def eth_ucy(args, cfg):
         sgan = datasets.eth_ucy_test_keys(c.data, "social-gan")
         r = evaluate(model, w, Batches(w, c.data.spec(), False), c.eval.k, c.eval.trials, sampler=c.eval.sampler,
                      subsets={"social-gan": np.array([k in sgan for k in keys])})
-        (ade, ade_std), (fde, fde_std) = ((r[m]["mean"], r[m]["std"]) for m in ("path", "final"))
-        g = {m: r[f"social-gan/{m}"]["mean"] for m in ("path", "final")}
+        (ade, ade_std), (fde, fde_std) = ((r[m]["mean"] / scale, r[m]["std"] / scale) for m in ("path", "final"))
+        g = {m: r[f"social-gan/{m}"]["mean"] / scale for m in ("path", "final")}
         out["scenes"][scene] = {"windows": len(w), "ade": ade, "ade_std": ade_std, "fde": fde, "fde_std": fde_std,
                                 "social_gan": {"windows": r["subset_windows"]["social-gan"], "ade": g["path"],
                                                "fde": g["final"]},
-                                "train_s": t_train}
+                                "train_s": t_train, "test_scale": scale}
         print(f"{scene}: {len(w)} windows, ADE {ade:.3f} FDE {fde:.3f}; Social-GAN's "
               f"{r['subset_windows']['social-gan']}: ADE {g['path']:.3f} FDE {g['final']:.3f} "
               f"(train {t_train:.0f} s)", flush=True)
@@ -348,6 +354,8 @@ def main():
                    "of training whole (default: the last 20 %% of each training file)")
     p.add_argument("--no-control", action="store_true", help="synthetic, dog: the free table only (no path given "
                    "the goal, no body given the path)")
+    p.add_argument("--eth-test-scale", type=float, default=1.0, help="eth-ucy: eth's test coordinates multiplied "
+                   "by this before predicting, the errors divided back (MID's convention: 0.6; 1: the standard)")
     p.add_argument("--set", action="append", default=[], dest="overrides")
     p.add_argument("--tag", default="")
     p.add_argument("--threads", type=int, default=2, help="torch threads (1 runs small models as fast, and two "

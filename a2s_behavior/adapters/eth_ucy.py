@@ -29,6 +29,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import torch
+import torch.nn.functional as F
 
 from a2s_behavior.data import Motion, MotionError, hold_last, planar_pose
 
@@ -227,6 +229,23 @@ def history_maps(table: _Table, yaw: np.ndarray, dt: float = DT) -> tuple[np.nda
     return index, out
 
 
+def mirror_and_scale_maps(maps: torch.Tensor, flip: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+    """History maps (B, 1 + D, X, Y) of windows flipped left-right where ``flip`` is -1 (y reversed, the
+    direction bin e becoming -e) and of a world ``scale`` times larger: the map at an ego point p reads the
+    old map at p / scale (zero where that falls outside the crop), as ``history_maps`` crops them."""
+    n, size = maps.shape[-1], maps.shape[-1] * HISTORY_CELL_M
+    directions = maps.shape[1] - 1
+    mirrored = maps.flip(-1)[:, [0] + [1 + (-e) % directions for e in range(directions)]]
+    maps = torch.where(flip[:, None, None, None] < 0, mirrored, maps)
+    centres = (torch.arange(n) + 0.5) * HISTORY_CELL_M
+    x, y = centres - HISTORY_BEHIND, centres - size / 2  # the cells' ego coordinates (m), as history_maps
+    s = scale[:, None, None]
+    gx = ((x[None, :, None] / s + HISTORY_BEHIND) / size * 2 - 1).expand(-1, n, n)  # indexes dim X (rows)
+    gy = (y[None, None, :] / s / (size / 2)).expand(-1, n, n)  # indexes dim Y (columns)
+    grid = torch.stack([gy, gx], -1)  # grid_sample's (column, row) order, align_corners=False
+    return F.grid_sample(maps.float(), grid.float(), mode="bilinear", padding_mode="zeros",
+                         align_corners=False).to(maps.dtype)
+
 def _splat(grid: np.ndarray, g: np.ndarray, channel: np.ndarray) -> None:
     """Add one count per point at fractional cell indices ``g`` (N, 2) into ``grid`` (X, Y, C), shared
     bilinearly among the four nearest cell centres (``_bilinear``'s inverse: no half-cell offset)."""
@@ -253,12 +272,14 @@ def _bilinear(grid: np.ndarray, g: np.ndarray) -> np.ndarray:
 
 
 def read_tracks(path: str | Path, max_others: int = 8, dt: float = DT, heading_steps: int = 1,
-                history: bool = False) -> list[Motion]:
+                history: bool = False, scale: float = 1.0) -> list[Motion]:
     """One ``Motion`` per pedestrian per run of consecutive steps, in pedestrian-id order; named
     ``<file stem>/ped<id>_<run>``. Timestamps ``frame_id / step * dt`` seconds; observers (N, max_others, 3);
     headings from the last ``heading_steps`` steps (``heading_from_velocity``); with ``history``, each
-    frame's ``context`` is its ``history_maps`` crop (9, H, W)."""
+    frame's ``context`` is its ``history_maps`` crop (9, H, W). ``scale`` multiplies the file's
+    coordinates before anything else (MID and EqMotion read eth's test file at 0.6 and 0.625; 1: as written)."""
     table = _Table(path)
+    table.xy *= scale
     index, others = _nearest_others(table, max_others)
     stem = Path(path).stem
     times = table.frame_of(np.arange(len(table.xy))) / table.step * dt  # seconds of each step

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 from support import DATA, need
 
 from a2s_behavior import datasets
@@ -160,6 +161,48 @@ def test_eth_ucy_history_map_shows_where_and_which_way_others_walked(tmp_path):
     assert np.delete(stream, [0, 7], axis=0).max() < 0.05
     # pedestrian 1 at step 10 (x = 4 m) sees only its own past: nothing ahead of it
     assert one.context[10, 0, row(1.2):].max() == 0 and one.context[10, 0, row(-1.0), mid - 1] > 0
+
+
+def test_history_maps_mirror_and_scale_as_their_files_would(tmp_path):
+    """``mirror_and_scale_maps`` (train.mirror and train.speed_scale under data.history): the maps of a
+    file flipped left-right are the flipped maps of the file (its direction bins too), and a map of a
+    world three times as large shows each cell three times as far from the pedestrian (a third as far at
+    scale 1/3)."""
+    def walks(sign):
+        lines = [f"{10 * k}\t1\t{0.4 * k}\t{sign * 0.3 * k}" for k in range(25)]
+        lines += [f"{10 * (30 + k)}\t2\t{0.4 * k}\t{sign * 0.1 * k}" for k in range(25)]
+        lines += [f"{10 * (30 + k)}\t3\t6.0\t{sign * (-5.0 + 0.4 * k)}" for k in range(25)]
+        (tmp_path / f"walks{sign}.txt").write_text("\n".join(lines) + "\n")
+        return eth_ucy.read_tracks(tmp_path / f"walks{sign}.txt", history=True)
+    for a, b in zip(walks(1), walks(-1)):
+        maps = torch.from_numpy(a.context.astype(np.float32))
+        ones = torch.ones(len(maps))
+        flipped = eth_ucy.mirror_and_scale_maps(maps, -ones, ones).numpy()
+        np.testing.assert_allclose(flipped, b.context.astype(np.float32), atol=2e-3)
+        assert flipped.max() > 0.5
+        np.testing.assert_allclose(eth_ucy.mirror_and_scale_maps(maps, ones, ones).numpy(), maps.numpy(), atol=1e-6)
+    n, cell = eth_ucy.HISTORY_CELLS, eth_ucy.HISTORY_CELL_M
+    cell_of = lambda x, y: (int((x + eth_ucy.HISTORY_BEHIND) // cell), int((y + n * cell / 2) // cell))
+    for scale, (x, y) in ((3.0, (1.125, 0.375)), (1 / 3, (3.375, 1.125))):  # cell centres to cell centres
+        one = torch.zeros(1, 1 + eth_ucy.HISTORY_DIRECTIONS, n, n)
+        one[(0, 2) + cell_of(x, y)] = 1.0
+        x, y = x * scale, y * scale
+        out = eth_ucy.mirror_and_scale_maps(one, torch.ones(1), torch.tensor([scale]))[0]
+        assert out[2].sum() > 0 and out[[0, 1, *range(3, 9)]].max() == 0
+        assert tuple(np.unravel_index(int(out[2].argmax()), (n, n))) == cell_of(x, y)
+
+
+def test_read_tracks_scale_shrinks_a_file_as_mid_reads_eth(tmp_path):
+    """``scale`` (bench_behavior.py --eth-test-scale): positions and the others' positions scaled, the
+    times and headings as they were."""
+    lines = [f"{10 * k}\t{p}\t{0.4 * k + p}\t{0.2 * k * p}" for k in range(12) for p in (1, 2)]
+    (tmp_path / "two.txt").write_text("\n".join(lines) + "\n")
+    full, half = eth_ucy.read_tracks(tmp_path / "two.txt"), eth_ucy.read_tracks(tmp_path / "two.txt", scale=0.5)
+    for a, b in zip(full, half):
+        np.testing.assert_allclose(b.T_world_agent[:, :3, 3], 0.5 * a.T_world_agent[:, :3, 3])
+        np.testing.assert_allclose(b.T_world_agent[:, :3, :3], a.T_world_agent[:, :3, :3], atol=1e-12)
+        np.testing.assert_allclose(b.observers[..., :2], 0.5 * a.observers[..., :2])
+        np.testing.assert_array_equal(b.timestamps, a.timestamps)
 
 
 @pytest.mark.parametrize("stem", ["crowds_zara02", "students001"])

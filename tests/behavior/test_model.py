@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from a2s_behavior import datasets
+from a2s_behavior.adapters import eth_ucy
 from a2s_behavior.adapters.synthetic import simulate_world
 from a2s_behavior.baselines import LocationPrior
 from a2s_behavior.config import BehaviorConfig, variant
@@ -339,7 +340,8 @@ def test_augmentation_mirrors_and_scales_each_window_in_the_ego_frame(setup, tmp
     _, w, _, _ = setup
     c = BehaviorConfig.model_validate({**TINY, "train": {**TINY["train"], "mirror": True, "speed_scale": 2.0}})
     rng = np.random.default_rng(0)
-    b = {"past": torch.randn(64, 4, 5), "path": torch.randn(64, 12, 5), "observer": torch.randn(64, 4, 1, 4)}
+    b = {"past": torch.randn(64, 4, 5), "path": torch.randn(64, 12, 5), "observer": torch.randn(64, 4, 1, 4),
+         "context": torch.rand(64, 9, 16, 16)}
     a = augment(b, c, rng)
     scale = a["path"][:, :, 0] / b["path"][:, :, 0]  # x keeps its sign: the factor itself
     s = scale[:, :1]
@@ -354,6 +356,8 @@ def test_augmentation_mirrors_and_scales_each_window_in_the_ego_frame(setup, tmp
     assert torch.allclose(a["observer"][..., 1], b["observer"][..., 1] * (s * flip[:, None])[:, :, None], atol=1e-5)
     assert torch.equal(a["observer"][..., 3], b["observer"][..., 3])  # presence flags untouched
     assert torch.equal(a["goal"], a["path"][:, -1, :3])
+    # the history maps with the same flip and scale as the window (their geometry: test_adapters.py)
+    torch.testing.assert_close(a["context"], eth_ucy.mirror_and_scale_maps(b["context"], flip, s[:, 0]))
     with pytest.raises(A2SError, match="train.mirror"):  # the synthetic world has a scene
         train(c, w, tmp_path)
     world = c.model_copy(update={"model": c.model.model_copy(update={"use_scene": False, "frame": "world"})})
