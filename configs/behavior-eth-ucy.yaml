@@ -26,7 +26,7 @@ model:
 train:
   steps: 6000
   batch: 256
-  clutter: 0.5  # half the training maps overlaid with another window's: without it univ's crowd fails (0.582 FDE)
+  clutter: 0.5  # half the training maps overlaid with another window's: without it univ's crowd fails (0.582 FDE); 0.25 and 0.75 in BENCHMARKS.md
 eval:
   sampler: ddim
   k: 20
