@@ -38,10 +38,7 @@ def load_split(d: DataConfig) -> tuple[list[Motion], list[Motion]]:
         return motions[:-d.test_videos], motions[-d.test_videos:]
     if d.dataset == "eth-ucy":
         train_files, test_files = eth_ucy.split(d.scene, d.root or SHARED / "eth-ucy")
-        read = lambda files: [m for f in files
-                              for m in eth_ucy.read_tracks(f, d.max_observers, heading_steps=d.heading_steps,
-                                                         history=d.history)]
-        return read(train_files), read(test_files)
+        return eth_ucy_tracks(d, train_files), eth_ucy_tracks(d, test_files)
     if d.dataset == "dog":
         train, test = [], []
         for m in dog_mocap.read_all(d.root or SHARED / "dog-mocap", d.fps):
@@ -52,6 +49,12 @@ def load_split(d: DataConfig) -> tuple[list[Motion], list[Motion]]:
     if not d.train_files:
         raise MotionError("data.dataset is 'motion' but data.train_files is empty: list the motion .npz files")
     return [load_motion(f) for f in d.train_files], [load_motion(f) for f in d.test_files]
+
+
+def eth_ucy_tracks(d: DataConfig, files: list[Path], scale: float = 1.0) -> list[Motion]:
+    """The motions of ETH/UCY ``files`` as ``d`` reads them (``scale``: ``eth_ucy.read_tracks``'s)."""
+    return [m for f in files for m in eth_ucy.read_tracks(f, d.max_observers, heading_steps=d.heading_steps,
+                                                          history=d.history, scale=scale)]
 
 
 SKIP_SHORT = ("eth-ucy", "dog")  # datasets whose tracks shorter than a window are skipped, not refused

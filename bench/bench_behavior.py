@@ -30,7 +30,7 @@ sys.path.insert(0, str(ROOT))
 os.chdir(ROOT)
 from a2s_behavior import datasets
 from a2s_behavior.adapters import synthetic
-from a2s_behavior.adapters.eth_ucy import SCENES, read_tracks
+from a2s_behavior.adapters.eth_ucy import SCENES
 from a2s_behavior.adapters.eth_ucy import split as scene_files
 from a2s_behavior.cli import fit, keyed_test_windows, table, test_windows, usable_motions, windows_of
 from a2s_behavior.config import BehaviorConfig, variant
@@ -106,9 +106,8 @@ def eth_ucy(args, cfg):
         train, test = datasets.load_split(c.data)
         scale = args.eth_test_scale if scene == "eth" else 1.0
         if scale != 1.0:  # MID's convention: eth's test file shrunk, the errors divided back to metres
-            test = [m for f in scene_files(scene, c.data.root or datasets.SHARED / "eth-ucy")[1]
-                    for m in read_tracks(f, c.data.max_observers, heading_steps=c.data.heading_steps,
-                                         history=c.data.history, scale=scale)]
+            test = datasets.eth_ucy_tracks(c.data, scene_files(scene, c.data.root or datasets.SHARED / "eth-ucy")[1],
+                                           scale)
         t0 = time.time()
         model = fit(c, model_dir(WORK / "behavior-eth-ucy", scene, c), train)
         t_train = time.time() - t0

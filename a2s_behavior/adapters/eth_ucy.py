@@ -246,6 +246,7 @@ def mirror_and_scale_maps(maps: torch.Tensor, flip: torch.Tensor, scale: torch.T
     return F.grid_sample(maps.float(), grid.float(), mode="bilinear", padding_mode="zeros",
                          align_corners=False).to(maps.dtype)
 
+
 def _splat(grid: np.ndarray, g: np.ndarray, channel: np.ndarray) -> None:
     """Add one count per point at fractional cell indices ``g`` (N, 2) into ``grid`` (X, Y, C), shared
     bilinearly among the four nearest cell centres (``_bilinear``'s inverse: no half-cell offset)."""
