@@ -132,6 +132,13 @@ def train(cfg: BehaviorConfig, windows: Windows, out_dir: str | Path, resume: bo
             raise A2SError("train.mirror and train.speed_scale flip and scale a window about its ego frame, which "
                            "a scene, a world place, the world frame or a skeleton does not allow "
                            f"({', '.join(refused)}): turn those off, or set train.mirror=false and train.speed_scale=1")
+        maps = (1 + eth_ucy.HISTORY_DIRECTIONS, eth_ucy.HISTORY_CELLS, eth_ucy.HISTORY_CELLS)
+        if cfg.data.history and windows.context is not None and windows.context.shape[1:] != maps:
+            raise A2SError(f"train.mirror and train.speed_scale flip and scale history maps laid out as the eth-ucy "
+                           f"adapter makes them ({' x '.join(map(str, maps))}: density and {maps[0] - 1} "
+                           f"directions on cells of {eth_ucy.HISTORY_CELL_M} m), but these windows' maps are "
+                           f"{' x '.join(map(str, windows.context.shape[1:]))}: set train.mirror=false and "
+                           "train.speed_scale=1, or data.history=false")
     if cfg.train.clutter and not cfg.data.history:
         raise A2SError(f"train.clutter={cfg.train.clutter:g} overlays history maps, but data.history is off: "
                        "turn it on, or set train.clutter=0")

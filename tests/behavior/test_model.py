@@ -437,6 +437,21 @@ def test_history_map_tells_apart_two_ego_pasts_with_other_histories(setup, tmp_p
         train(c, w, tmp_path / "none")
 
 
+def test_augmentation_refuses_maps_it_cannot_mirror(setup, tmp_path):
+    """train.mirror and train.speed_scale know only the eth-ucy adapter's map layout: windows whose
+    'context' maps (a motion file's own) have another shape are refused before any training."""
+    _cfg, w, _, _ = setup
+    w = w.take(np.arange(4))
+    w.body = w.body[..., :0]
+    w.context = np.zeros((4, 3, 16, 16), np.float16)
+    c = BehaviorConfig.model_validate({**TINY, "data": {**TINY["data"], "history": True},
+                                       "model": {**TINY["model"], "use_scene": False},
+                                       "train": {**TINY["train"], "mirror": True}})
+    with pytest.raises(A2SError, match="these windows' maps are 3 x 16 x 16"):
+        train(c, w, tmp_path)
+    assert [p.name for p in tmp_path.iterdir()] == ["config.yaml"]  # the resolved config; no training
+
+
 def test_clutter_overlays_another_windows_map(setup, tmp_path):
     """train.clutter: a window's map becomes its cellwise maximum with another training window's, as
     often as asked; never without data.history."""
