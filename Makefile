@@ -27,6 +27,9 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install -q -e '.[test]'
 	@touch $(STAMP)
 
+# One process: the suite keeps both cores busy (its torch trainings and KISS-ICP run on 2 threads), so pytest-xdist
+# with 2 workers was no faster (2026-12-24: 8 min 24 s against 8 min 41 s, 16 min of CPU; without
+# OMP_WAIT_POLICY=PASSIVE the spinning threads of the two workers made it slower: half the tests in 11 min).
 test: system-deps $(STAMP)
 	$(BIN)/python -m pytest -q
 
