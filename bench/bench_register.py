@@ -27,7 +27,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from a2s_slam.capture.workspace import Workspace  # noqa: E402
 from a2s_slam.evaluate import align, depth_consistency, overlapping_pairs, registration_errors  # noqa: E402
-from a2s_slam.registration_store import load_registration  # noqa: E402
+from a2s_slam.registration_store import CACHE, load_registration  # noqa: E402
 from register_common import register_args, register_fresh, result_file  # noqa: E402
 
 DATA = ROOT.parent / "shared" / "data" / "7scenes-redkitchen"
@@ -64,7 +64,7 @@ def odometry_alone(ws: Workspace) -> dict:
     for name, reg in load_registration(ws).items():
         if reg.state != "registered":
             continue
-        cache = sorted((ws.path / "registration" / "cache").glob(f"odometry-{name}-*.npz"))[-1]
+        cache = sorted((ws.path / CACHE).glob(f"odometry-{name}-*.npz"))[-1]  # this code version's
         r = ws.video(name).poses("reference")
         ok = np.isfinite(reg.T_world_cam).all(axis=(1, 2)) & np.isfinite(r).all(axis=(1, 2))
         est.append(np.load(cache)["T"][ok])
