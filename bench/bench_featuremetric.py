@@ -14,6 +14,7 @@ noisy machine. Also the normalised error e^T Λ e of the featuremetric informati
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import platform
@@ -51,6 +52,8 @@ def error(T_true: np.ndarray, T: np.ndarray) -> tuple[float, float]:
 
 
 def main() -> None:
+    # no options: the parser is there so that --help explains instead of running (and overwriting results)
+    argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter).parse_args()
     source = open_capture(DATA)
     K, K_depth = source.meta(0).K_rgb, source.meta(0).K_depth
     config = FeaturemetricConfig()

@@ -10,6 +10,7 @@ one after the other, so the ratio is meaningful on a noisy machine.
 
 from __future__ import annotations
 
+import argparse
 import io
 import json
 import platform
@@ -76,6 +77,8 @@ def bench(name: str, folder: Path, plain_reader) -> dict:
 
 
 def main():
+    # no options: the parser is there so that --help explains instead of running (and overwriting results)
+    argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter).parse_args()
     setup_logging()
     results = {"machine": {"cpus": __import__("os").cpu_count(), "python": platform.python_version()},
                "captures": [bench("record3d-dance", DATA / "record3d-dance", read_record3d_plain),
