@@ -37,8 +37,7 @@ def load_split(d: DataConfig) -> tuple[list[Motion], list[Motion]]:
                               f"= {d.test_videos}; generate more videos or hold out fewer")
         return motions[:-d.test_videos], motions[-d.test_videos:]
     if d.dataset == "eth-ucy":
-        train_files, test_files = eth_ucy.split(d.scene, d.root or SHARED / "eth-ucy")
-        return eth_ucy_tracks(d, train_files), eth_ucy_tracks(d, test_files)
+        return eth_ucy_split(d)
     if d.dataset == "dog":
         train, test = [], []
         for m in dog_mocap.read_all(d.root or SHARED / "dog-mocap", d.fps):
@@ -51,10 +50,13 @@ def load_split(d: DataConfig) -> tuple[list[Motion], list[Motion]]:
     return [load_motion(f) for f in d.train_files], [load_motion(f) for f in d.test_files]
 
 
-def eth_ucy_tracks(d: DataConfig, files: list[Path], scale: float = 1.0) -> list[Motion]:
-    """The motions of ETH/UCY ``files`` as ``d`` reads them (``scale``: ``eth_ucy.read_tracks``'s)."""
-    return [m for f in files for m in eth_ucy.read_tracks(f, d.max_observers, heading_steps=d.heading_steps,
-                                                          history=d.history, scale=scale)]
+def eth_ucy_split(d: DataConfig, test_scale: float = 1.0) -> tuple[list[Motion], list[Motion]]:
+    """(train, test) motions of ETH/UCY with ``d.scene`` left out; ``test_scale`` multiplies the test files'
+    coordinates (``eth_ucy.read_tracks``'s ``scale``: MID reads eth's at 0.6; 1: as written)."""
+    train_files, test_files = eth_ucy.split(d.scene, d.root or SHARED / "eth-ucy")
+    read = lambda files, scale: [m for f in files for m in eth_ucy.read_tracks(
+        f, d.max_observers, heading_steps=d.heading_steps, history=d.history, scale=scale)]
+    return read(train_files, 1.0), read(test_files, test_scale)
 
 
 SKIP_SHORT = ("eth-ucy", "dog")  # datasets whose tracks shorter than a window are skipped, not refused

@@ -31,7 +31,6 @@ os.chdir(ROOT)
 from a2s_behavior import datasets
 from a2s_behavior.adapters import synthetic
 from a2s_behavior.adapters.eth_ucy import SCENES
-from a2s_behavior.adapters.eth_ucy import split as scene_files
 from a2s_behavior.cli import fit, keyed_test_windows, table, test_windows, usable_motions, windows_of
 from a2s_behavior.config import BehaviorConfig, variant
 from a2s_behavior.encode import heading_in, to_frame
@@ -103,11 +102,8 @@ def eth_ucy(args, cfg):
     for scene in args.scenes.split(","):
         c = cfg.model_copy(deep=True)
         c.data.scene = scene
-        train, test = datasets.load_split(c.data)
-        scale = args.eth_test_scale if scene == "eth" else 1.0
-        if scale != 1.0:  # MID's convention: eth's test file shrunk, the errors divided back to metres
-            test = datasets.eth_ucy_tracks(c.data, scene_files(scene, c.data.root or datasets.SHARED / "eth-ucy")[1],
-                                           scale)
+        scale = args.eth_test_scale if scene == "eth" else 1.0  # MID's: eth's test file shrunk, errors divided back
+        train, test = datasets.eth_ucy_split(c.data, scale)
         t0 = time.time()
         model = fit(c, model_dir(WORK / "behavior-eth-ucy", scene, c), train)
         t_train = time.time() - t0
