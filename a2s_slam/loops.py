@@ -20,7 +20,14 @@ import poselib
 from a2s_slam.config import StrictModel
 from a2s_slam.features import Features, match
 from a2s_slam.geometry import rotation_angle
-from a2s_slam.pointcloud import fit_quality, icp_cloud, icp_information, point_to_plane, refine_point_to_plane
+from a2s_slam.pointcloud import (
+    IcpMethod,
+    fit_quality,
+    icp_cloud,
+    icp_information,
+    point_to_plane,
+    refine_icp,
+)
 
 
 class LoopConfig(StrictModel):
@@ -39,7 +46,10 @@ class LoopConfig(StrictModel):
     icp_voxel: float = 0.04  # m, clouds downsampled for ICP
     icp_max_distance: float = 0.08  # m
     icp_iterations: int = 20
-    icp_refine_voxels: list[float] = [0.02, 0.01]  # m: a verified pose refined coarse to fine (max distance 2x)
+    icp_refine_voxels: list[float] = [0.015]  # m: a verified pose refined at these voxel sizes in turn (max
+    # distance 2x) by generalized ICP (plane to plane) or point to plane: on 7-Scenes generalized at 1.5 cm
+    # gave 3.4 cm ATE, point to plane at 2 then 1 cm (the default until 2026-12-24) 3.8 cm (BENCHMARKS.md)
+    icp_refine_method: IcpMethod = "generalized"
     min_icp_fitness: float = 0.5  # fraction of b's points with a match in a after ICP
     max_icp_rmse: float = 0.04  # m (demo: median 3.2 cm over the pairs that reach ICP, at the 4 cm voxel)
     max_icp_correction: float = 0.25  # m: ICP moving far from its start (PnP, or a localizer seed) means one is wrong
@@ -200,8 +210,8 @@ def _refine_icp(a: Keyframe, b: Keyframe, T_init: np.ndarray, stats: dict, confi
     # the gates passed: refine coarse to fine, and hold the refined pose to the same fitness and RMSE gates
     # (at the coarse clouds and distance) so that what enters the graph is what was checked
     voxels = config.icp_refine_voxels
-    T_fine = refine_point_to_plane([a.icp_cloud(v) for v in voxels], [b.icp_cloud(v) for v in voxels], T_ab, voxels,
-                                   config.icp_iterations)
+    T_fine = refine_icp([a.icp_cloud(v) for v in voxels], [b.icp_cloud(v) for v in voxels], T_ab, voxels,
+                        config.icp_refine_method, config.icp_iterations)
     shift, shift_deg = _motion(T_ab, T_fine)
     fitness, rmse = fit_quality(source, target, T_fine, config.icp_max_distance)
     stats.update(refine_shift=shift, refine_shift_deg=shift_deg, refined_fitness=fitness, refined_rmse=rmse)

@@ -22,11 +22,12 @@ from a2s_slam.config import StrictModel
 from a2s_slam.geometry import rotation_angle
 from a2s_slam.log import progress
 from a2s_slam.pointcloud import (
+    IcpMethod,
     icp_information,
     icp_pyramid,
     overlap,
     points_from_depth,
-    refine_point_to_plane,
+    refine_icp,
     transform,
 )
 
@@ -50,8 +51,10 @@ class OdometryConfig(StrictModel):
     effective_points: float = 3.0  # correspondences treated as independent: low, since odometry drifts more
     # than one pair's ICP fit says (on 7-Scenes, 3 gave ATE 5.5 cm where 100 gave 10 cm)
     information: Literal["point", "plane"] = "point"  # as LoopConfig.information, for the ICP edges
-    refine_edges: bool = True  # refine each KISS-ICP keyframe-to-keyframe pose with point-to-plane ICP ...
-    refine_voxels: list[float] = [0.02, 0.01]  # m: ... coarse to fine at these voxel sizes
+    refine_edges: bool = True  # refine each KISS-ICP keyframe-to-keyframe pose by ICP ...
+    refine_voxels: list[float] = [0.02, 0.01]  # m: ... at these voxel sizes in turn (max distance 2x) ...
+    # ... point to plane or generalized (plane to plane; on 7-Scenes at 1.5 cm, 3.9 cm ATE against 3.8: BENCHMARKS.md)
+    refine_method: IcpMethod = "point_to_plane"
     # the same for edges from the phone's poses (ARKit is locally far more precise than ICP): 300 against 30
     # gave 1.0 against 1.1 cm on the Record3D halves and 1.1 against 1.4 cm on the synthetic demo
     device_effective_points: float = 300.0
@@ -136,7 +139,7 @@ def _edge(i, j, T_i, T_j, cloud_i, cloud_j, config: OdometryConfig, effective_po
     (points_i, pyramid_i), (points_j, pyramid_j) = cloud_i, cloud_j
     T_ij = np.linalg.inv(T_i) @ T_j
     if pyramid_i is not None:
-        T_ij = refine_point_to_plane(pyramid_i, pyramid_j, T_ij, config.refine_voxels)
+        T_ij = refine_icp(pyramid_i, pyramid_j, T_ij, config.refine_voxels, config.refine_method)
     info, fitness = icp_information(points_i, points_j, T_ij, 3 * config.voxel_size, config.point_sigma,
                                     effective_points, config.information == "plane")
     return OdometryEdge(i, j, T_ij, info, fitness)

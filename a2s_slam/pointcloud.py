@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
 import numpy as np
 import open3d as o3d
 
@@ -97,10 +99,27 @@ def icp_pyramid(points: np.ndarray, voxels: list[float]) -> list[o3d.geometry.Po
     return [icp_cloud(points, voxel) for voxel in voxels]
 
 
-def refine_point_to_plane(pyramid_i: list, pyramid_j: list, T_ij: np.ndarray, voxels: list[float],
-                          iterations: int = 30) -> np.ndarray:
-    """``T_ij`` (pose of j in i) refined coarse to fine: point-to-plane ICP of j's cloud onto i's at each
-    voxel size of the pyramids (``icp_pyramid``) in turn, correspondences within twice the voxel."""
+def generalized_icp(source: o3d.geometry.PointCloud, target: o3d.geometry.PointCloud, T: np.ndarray,
+                    max_distance: float, iterations: int = 30):
+    """Open3D's generalized ICP of ``source`` onto ``target`` from ``T`` (Segal, Haehnel and Thrun, RSS
+    2009: plane to plane, each point's covariance flat along its normal, so both clouds' surfaces count,
+    not only the target's); Open3D's RegistrationResult."""
+    reg = o3d.pipelines.registration
+    return reg.registration_generalized_icp(source, target, max_distance, T,
+                                            reg.TransformationEstimationForGeneralizedICP(),
+                                            reg.ICPConvergenceCriteria(max_iteration=iterations))
+
+
+ICP_METHODS = {"point_to_plane": point_to_plane, "generalized": generalized_icp}
+IcpMethod = Literal["point_to_plane", "generalized"]
+
+
+def refine_icp(pyramid_i: list, pyramid_j: list, T_ij: np.ndarray, voxels: list[float], method: IcpMethod,
+               iterations: int = 30) -> np.ndarray:
+    """``T_ij`` (pose of j in i) refined coarse to fine: ICP (``method``, of ``ICP_METHODS``) of j's cloud
+    onto i's at each voxel size of the pyramids (``icp_pyramid``) in turn, correspondences within twice
+    the voxel."""
+    icp = ICP_METHODS[method]
     for target, source, voxel in zip(pyramid_i, pyramid_j, voxels, strict=True):
-        T_ij = np.asarray(point_to_plane(source, target, T_ij, 2 * voxel, iterations).transformation)
+        T_ij = np.asarray(icp(source, target, T_ij, 2 * voxel, iterations).transformation)
     return T_ij

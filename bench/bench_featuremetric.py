@@ -30,7 +30,7 @@ sys.path.insert(0, str(ROOT))
 from a2s_slam.capture import open_capture  # noqa: E402
 from a2s_slam.featuremetric import FeaturemetricConfig, dense_features, refine  # noqa: E402
 from a2s_slam.geometry import rotation_angle  # noqa: E402
-from a2s_slam.pointcloud import icp_pyramid, points_from_depth, refine_point_to_plane  # noqa: E402
+from a2s_slam.pointcloud import icp_pyramid, points_from_depth, refine_icp  # noqa: E402
 
 DATA = ROOT.parent / "shared" / "data" / "7scenes-redkitchen"
 OUT = ROOT / "bench" / "results" / "featuremetric.json"
@@ -84,7 +84,7 @@ def main() -> None:
                     res = refine(fi, fj, depth_i, K, K, start, config, K_depth)
                     t_fm = time.perf_counter() - t
                     t = time.perf_counter()
-                    T_icp = refine_point_to_plane(pyr_i, pyr_j, start, VOXELS)
+                    T_icp = refine_icp(pyr_i, pyr_j, start, VOXELS, "point_to_plane")
                     t_icp = time.perf_counter() - t
                     e = gtsam.Pose3.Logmap(gtsam.Pose3(np.linalg.inv(T_true) @ res.T_ij))
                     runs.append(dict(i=i, j=j, gap=gap, size_m=size_m, size_deg=size_deg,

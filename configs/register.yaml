@@ -22,6 +22,7 @@ odometry:
   refine_voxels:
   - 0.02
   - 0.01
+  refine_method: point_to_plane  # or generalized
   device_effective_points: 300.0
 features:
   backend: xfeat
@@ -46,8 +47,8 @@ loops:
   icp_max_distance: 0.08
   icp_iterations: 20
   icp_refine_voxels:
-  - 0.02
-  - 0.01
+  - 0.015
+  icp_refine_method: generalized  # or point_to_plane (at 0.02 then 0.01: the default until 2026-12-24)
   min_icp_fitness: 0.5
   max_icp_rmse: 0.04
   max_icp_correction: 0.25

@@ -112,8 +112,13 @@ def placed(loc, frames):
 # rotation; the depth fit 3-9 frames placed at 0.09-0.21 / 0.05-0.08. Cheaper budgets lose these
 # margins at one of the first seeds tried: 20 epochs put the absolute head's seed 1 at 0.64 in
 # translation; the depth fit placed 0 or 1 frames with 20 or 30 epochs (seed 0 or 1), 20 epochs at lr
-# 3e-3 (seed 0), 200 renders (seed 1), head width 64 (each of seeds 0-3) and 96-px images (seed 0). This test
-# is the largest part of `make test`, and its training is what it tests, so it keeps this budget.
+# 3e-3 (seed 0), 200 renders (seed 1), head width 64 (each of seeds 0-3) and 96-px images (seed 0); and
+# (2026-12-24, at 2 threads unless said) head width 96 (the depth fit placed 1 frame at seeds 1 and 3; at
+# 1 thread seed 1's held-out translation was 0.62), training windows of 8 x 12 cells (1 frame at seed 0)
+# and, at 1 thread, 30 epochs (0 frames at seeds 0 and 1; with 20 agreeing cells instead of 30, 4 and 0).
+# The test itself trains at the config's 2 threads, which round differently from 1 (the seeds' spread
+# covers it). This test is the largest part of `make test`, and its training is what it tests, so it
+# keeps this budget.
 @pytest.mark.parametrize("model", ["absolute", "coordinates"])
 def test_tiny_localizer_beats_a_constant_prediction(tiny, model):
     walk, held, others, localizer = tiny

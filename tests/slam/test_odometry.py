@@ -5,13 +5,15 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 import pytest
+from support import SEVENSCENES, need
 
 from a2s_slam.capture import open_capture
 from a2s_slam.capture.ingest import IngestConfig, ingest
 from a2s_slam.capture.workspace import Workspace
 from a2s_slam.geometry import project_to_so3, rotation_angle
+from a2s_slam.loops import LoopConfig
 from a2s_slam.odometry import OdometryConfig, run_odometry
-from a2s_slam.pointcloud import icp_information, overlap, points_from_depth
+from a2s_slam.pointcloud import icp_information, icp_pyramid, overlap, points_from_depth, refine_icp
 
 
 def _aligned_errors(est: np.ndarray, gt: np.ndarray) -> np.ndarray:
@@ -61,6 +63,32 @@ def test_device_poses_are_the_odometry_where_present(record3d_slice, tmp_path):
     assert odo.source == "device"
     np.testing.assert_allclose(odo.T_odom_cam, np.linalg.inv(device[0]) @ device, atol=1e-12)
     assert run_odometry(video, OdometryConfig(use_device_poses=False)).source == "kiss-icp"
+
+
+def test_both_icp_refinements_recover_a_perturbation_on_a_real_pair():
+    """Generalized ICP at 1.5 cm (the loops' default) and point to plane at 2 then 1 cm (the odometry
+    edges') each bring a pose 2.9 cm and 2 deg off back to 7-Scenes' reference (good to about a
+    centimetre); the method is really switched. Measured: 0.21 cm / 0.05 deg and 0.17 cm / 0.05 deg."""
+    source = open_capture(need(SEVENSCENES))
+
+    def frame(k):
+        i = source.ids.index(k)
+        return points_from_depth(source.read_depth(i), source.meta(i).K_depth), source.meta(i).reference_pose
+
+    (P_i, T_wi), (P_j, T_wj) = frame(0), frame(20)  # 0.67 s apart
+    T_true = np.linalg.inv(T_wi) @ T_wj
+    start = T_true @ gtsam.Pose3.Expmap(np.r_[np.radians([1.2, -1.2, 1.0]), [0.02, 0.015, -0.015]]).matrix()
+    refined = {}
+    loops, odometry = LoopConfig(), OdometryConfig()
+    for method, voxels in ((loops.icp_refine_method, loops.icp_refine_voxels),
+                           (odometry.refine_method, odometry.refine_voxels)):
+        T = refine_icp(icp_pyramid(P_i, voxels), icp_pyramid(P_j, voxels), start, voxels, method)
+        E = np.linalg.inv(T_true) @ T
+        t, r = np.linalg.norm(E[:3, 3]), np.degrees(rotation_angle(E[:3, :3]))
+        assert t < 0.01 and r < 0.5, (method, t, r)
+        refined[method] = T
+    assert set(refined) == {"generalized", "point_to_plane"}
+    assert np.linalg.norm(refined["generalized"][:3, 3] - refined["point_to_plane"][:3, 3]) > 1e-5
 
 
 def test_icp_information_matches_a_numeric_jacobian_in_gtsam_order():
