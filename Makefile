@@ -60,6 +60,7 @@ bench: system-deps $(STAMP)
 	$(BIN)/python bench/bench_ingest.py
 	$(BIN)/python bench/bench_synth.py --skip-month
 	$(BIN)/python bench/bench_register.py
+	$(BIN)/python bench/bench_loop_refinement.py --workspace bench/work/register-7scenes/ws --tag 7scenes
 	$(BIN)/python bench/bench_register_record3d.py
 	$(BIN)/python bench/bench_graph.py --graph parking-garage
 

@@ -43,6 +43,7 @@ class LoopConfig(StrictModel):
     min_matches: int = 40
     pnp_reprojection_px: float = 4.0
     min_pnp_inliers: int = 30
+    pnp_seed: int = 0  # PnP RANSAC's seed: runs repeat exactly; other seeds show what a result owes to chance
     icp_voxel: float = 0.04  # m, clouds downsampled for ICP
     icp_max_distance: float = 0.08  # m
     icp_iterations: int = 20
@@ -177,7 +178,7 @@ def _verify_features(a: Keyframe, b: Keyframe, config: LoopConfig) -> Verificati
               "params": [fx, fy, cx, cy]}
     pose, info = poselib.estimate_absolute_pose(b.features.keypoints[ib][valid].astype(np.float64), X[valid],
                                                 camera, {"max_reproj_error": config.pnp_reprojection_px,
-                                                         "seed": 0})
+                                                         "seed": config.pnp_seed})
     stats["pnp_inliers"] = int(info["num_inliers"])
     if info["num_inliers"] < config.min_pnp_inliers:
         return Verification(a.key, b.key, False, f"too few PnP inliers ({info['num_inliers']} < "

@@ -43,6 +43,7 @@ loops:
   min_matches: 40
   pnp_reprojection_px: 4.0
   min_pnp_inliers: 30
+  pnp_seed: 0
   icp_voxel: 0.04
   icp_max_distance: 0.08
   icp_iterations: 20

@@ -69,3 +69,12 @@ def test_what_enters_the_graph_is_what_the_gates_checked():
     assert fine > coarse  # at the coarse clouds' 8 cm, the pose fitted to the 1 cm clouds is a little looser
     looser = verify(kfs[0], kfs[1], LoopConfig(max_icp_rmse=0.5 * (coarse + fine)))
     assert not looser.ok and looser.reason.startswith("the refined pose fits too loosely")
+
+
+def test_the_pnp_seed_changes_ransacs_draw_not_the_verified_pose():
+    kfs, _ = real_pair()
+    runs = [verify(kfs[0], kfs[1], LoopConfig(pnp_seed=seed)) for seed in range(4)]
+    assert all(v.ok for v in runs)
+    assert len({v.stats["pnp_inliers"] for v in runs}) > 1  # the seed reaches RANSAC (328 and 330 inliers)
+    for v in runs[1:]:  # and ICP takes every draw's pose to the same loop
+        assert np.abs(v.T_ab - runs[0].T_ab).max() < 1e-3
