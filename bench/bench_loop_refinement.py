@@ -115,8 +115,8 @@ def main() -> None:
             keyframes[a].icp_cloud(voxel), keyframes[b].icp_cloud(voxel)
     cloud_seconds = time.perf_counter() - t
     accepted = np.array([c[2] for c in coarse])
-    rows, per_loop = {"coarse": None}, {}
-    per_loop["coarse"] = np.array([error(T_ref, T) for *_, T, T_ref in coarse])
+    seconds = {"coarse": coarse_seconds}
+    per_loop = {"coarse": np.array([error(T_ref, T) for *_, T, T_ref in coarse])}
     for method, voxels in variants:
         name = f"{method}@{','.join(f'{v:g}' for v in voxels)}"
         t = time.perf_counter()
@@ -127,14 +127,13 @@ def main() -> None:
                            config.loops.icp_iterations)
             out.append(error(T_ref, T))
         per_loop[name] = np.array(out)
-        rows[name] = {"seconds": time.perf_counter() - t}
-    first = next(iter(per_loop[n] for n in per_loop if n != "coarse"), None)
+        seconds[name] = time.perf_counter() - t
+    first = list(per_loop.values())[1]  # the first variant's errors (there is at least one variant)
+    rows = {}
     for name, e in per_loop.items():
-        row = rows[name] or {"seconds": coarse_seconds}
-        row |= {"all": summary(e), "accepted": summary(e[accepted])}
-        if first is not None and name != "coarse":
+        row = rows[name] = {"seconds": seconds[name], "all": summary(e), "accepted": summary(e[accepted])}
+        if name != "coarse":
             row["closer_than_first_variant"] = float(np.mean(e[:, 0] < first[:, 0]))
-        rows[name] = row
         print(f"{name:28s} all {row['all']['cm_median']:.2f} / {row['all']['cm_p90']:.2f} cm (median / p90), "
               f"{row['all']['deg_median']:.3f} / {row['all']['deg_p90']:.3f} deg; accepted "
               f"{row['accepted']['cm_median']:.2f} / {row['accepted']['cm_p90']:.2f} cm, "
