@@ -37,10 +37,17 @@ def align(est: np.ndarray, ref: np.ndarray) -> np.ndarray:
 
 
 def reference_poses(ws: Workspace, name: str, folder: Path | None) -> np.ndarray:
-    """(N, 4, 4) reference T_world_cam for every stored frame of ``name`` (NaN where there is none)."""
+    """(N, 4, 4) reference T_world_cam for every stored frame of ``name`` (NaN where there is none), each
+    rotation the nearest orthonormal one (a user's reference, or 7-Scenes poses ingested before its adapter
+    did this, may be orthonormal only to 1e-4, which is worth up to a degree in a trace-based angle)."""
     video = ws.video(name)
-    if folder is None:
-        return video.poses("reference")
+    out = video.poses("reference") if folder is None else _reference_from_folder(video, name, folder)
+    ok = np.isfinite(out).all(axis=(1, 2))
+    out[ok, :3, :3] = [project_to_so3(R) for R in out[ok, :3, :3]]
+    return out
+
+
+def _reference_from_folder(video, name: str, folder: Path) -> np.ndarray:
     out = np.full((len(video), 4, 4), np.nan)
     if (folder / name / "ground_truth.npz").is_file():
         gt = np.load(folder / name / "ground_truth.npz")["T_world_cam"]
@@ -79,7 +86,7 @@ def registration_errors(ws: Workspace, folder: Path | None = None) -> dict:
     A = align(est, ref)
     aligned = np.einsum("ij,njk->nik", A, est)
     trans = np.linalg.norm(aligned[:, :3, 3] - ref[:, :3, 3], axis=1)
-    rot = np.degrees([rotation_angle(a[:3, :3].T @ project_to_so3(r[:3, :3])) for a, r in zip(aligned, ref)])
+    rot = np.degrees([rotation_angle(a[:3, :3].T @ r[:3, :3]) for a, r in zip(aligned, ref)])
     videos = {n: {"frames": int((owner == n).sum()), "translation_m": float(trans[owner == n].mean()),
                   "rotation_deg": float(rot[owner == n].mean())} for n in dict.fromkeys(owner)}
     for name, reg in regs.items():

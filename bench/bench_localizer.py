@@ -33,7 +33,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from a2s_slam.capture import open_capture  # noqa: E402
 from a2s_slam.config import load_config  # noqa: E402
-from a2s_slam.geometry import project_to_so3, rotation_angle  # noqa: E402
+from a2s_slam.geometry import rotation_angle  # noqa: E402
 from a2s_slam.localizer import Localizer, LocalizerConfig, train_localizer  # noqa: E402
 from a2s_slam.log import setup_logging  # noqa: E402
 from bench_register import RGB_FOCAL  # noqa: E402
@@ -48,12 +48,10 @@ def frames(source, indices, rgb_focal: float | None = None):
     out = []
     for i in indices:
         m = source.meta(i)
-        T = m.reference_pose.copy()
-        T[:3, :3] = project_to_so3(T[:3, :3])  # the stored rotations are slightly non-orthonormal
         K_rgb = m.K_rgb.copy()
         if rgb_focal:
             K_rgb[0, 0] = K_rgb[1, 1] = rgb_focal
-        out.append((source.read_rgb(i).decode(), T, source.read_depth(i), K_rgb, m.K_depth))
+        out.append((source.read_rgb(i).decode(), m.reference_pose, source.read_depth(i), K_rgb, m.K_depth))
     return out
 
 

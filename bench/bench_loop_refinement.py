@@ -5,9 +5,8 @@ the coarse ICP (XFeat matches, PnP, point-to-plane ICP at ``loops.icp_voxel``, t
 one coarse pose of each loop is refined by every variant in turn (``method@voxel,voxel,...``: Open3D's
 point-to-plane or generalized ICP, coarse to fine, correspondences within twice the voxel, as
 ``a2s_slam.pointcloud.refine_icp`` does in the pipeline). Each refined relative pose is compared with
-the reference's (the captures' own poses, or ``--reference DIR`` as for ``a2s-evaluate``; reference
-rotations projected onto SO(3), since 7-Scenes' pose files are orthonormal only to about 4e-4, which
-is worth a degree in a trace-based angle). No pose graph is solved: this isolates the loop edges.
+the reference's (the captures' own poses, or ``--reference DIR`` as for ``a2s-evaluate``; its rotations
+projected onto SO(3) by ``a2s_slam.evaluate.reference_poses``). No pose graph is solved: this isolates the loop edges.
 Loops verified only from a localizer seed are left out (they need the seed of that session).
 
     python bench/bench_loop_refinement.py --workspace bench/work/register-7scenes/ws --tag 7scenes
@@ -30,7 +29,7 @@ sys.path.insert(0, str(ROOT))
 from a2s_slam.capture.workspace import Workspace  # noqa: E402
 from a2s_slam.config import load_config  # noqa: E402
 from a2s_slam.evaluate import reference_poses  # noqa: E402
-from a2s_slam.geometry import project_to_so3, rotation_angle  # noqa: E402
+from a2s_slam.geometry import rotation_angle  # noqa: E402
 from a2s_slam.log import progress, setup_logging  # noqa: E402
 from a2s_slam.loops import verify  # noqa: E402
 from a2s_slam.pipeline import RegisterConfig, cached_keyframes, cached_odometry  # noqa: E402
@@ -54,11 +53,7 @@ def keyframes_and_references(ws: Workspace, config: RegisterConfig, folder: Path
         video = ws.video(name)
         for kf in cached_keyframes(ws, video, cached_odometry(ws, video, config.odometry), number, config):
             keyframes[(name, kf.index)] = kf
-        ref = reference_poses(ws, name, folder)
-        for T in ref:
-            if np.isfinite(T).all():
-                T[:3, :3] = project_to_so3(T[:3, :3])
-        refs[name] = ref
+        refs[name] = reference_poses(ws, name, folder)
     return keyframes, refs
 
 

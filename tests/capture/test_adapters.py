@@ -90,7 +90,11 @@ def test_sevenscenes_slice(sevenscenes_slice):
     np.testing.assert_allclose(frame.depth[ok], raw[ok] / 1000.0, rtol=1e-6)
     assert np.all(frame.depth[~ok] == 0)
     assert 0.4 < frame.depth[ok].min() and frame.depth.max() < 5.0
-    np.testing.assert_allclose(frame.reference_pose, np.loadtxt(sevenscenes_slice / "frame-000010.pose.txt"))
+    T, stored = frame.reference_pose, np.loadtxt(sevenscenes_slice / "frame-000010.pose.txt")
+    R = T[:3, :3]  # the file's rotation is orthonormal only to about 4e-4; the adapter gives the nearest rotation
+    assert np.abs(R.T @ R - np.eye(3)).max() < 1e-12 and np.linalg.det(R) == pytest.approx(1, abs=1e-12)
+    assert np.abs(stored[:3, :3].T @ stored[:3, :3] - np.eye(3)).max() > 1e-5
+    np.testing.assert_allclose(T, stored, atol=1e-3)
     assert frame.device_pose is None
     np.testing.assert_allclose(frame.K_rgb, frame.K_depth)  # no color-intrinsics.txt: the depth camera's K
 

@@ -31,7 +31,7 @@ from a2s_slam.export import (
     export_tum,
     prior_kinds,
 )
-from a2s_slam.geometry import CV_FROM_GL, pose_from_quat_trans, project_to_so3, rot_to_quat
+from a2s_slam.geometry import CV_FROM_GL, pose_from_quat_trans, rot_to_quat
 from a2s_slam.graph import Edge, PoseGraph
 from a2s_slam.pointcloud import points_from_depth, transform, voxel_keys
 from a2s_slam.registration_store import VideoRegistration, save_registration
@@ -71,7 +71,6 @@ def ws(tmp_path_factory):
     ingest(ws, open_capture(generic), "generic", IngestConfig(fps=10))
     ingest(ws, open_capture(generic), "spare", IngestConfig(fps=10))
     poses = {"kitchen": ws.video("kitchen").poses("reference")}
-    poses["kitchen"][:, :3, :3] = [project_to_so3(R) for R in poses["kitchen"][:, :3, :3]]
     poses["kitchen"][UNPLACED] = np.nan
     poses["generic"] = np.stack([pose_from_quat_trans([0, 0, np.sin(0.1 * k), np.cos(0.1 * k)], [3 + 0.1 * k, 1, 0])
                                  for k in range(len(ws.video("generic")))])

@@ -9,7 +9,7 @@ from support import SEVENSCENES, need
 
 from a2s_slam.capture import open_capture
 from a2s_slam.features import FeatureConfig, extract
-from a2s_slam.geometry import project_to_so3, rotation_angle
+from a2s_slam.geometry import rotation_angle
 from a2s_slam.loops import Keyframe, LoopConfig, lift, verify
 from a2s_slam.odometry import OdometryConfig, frame_points
 
@@ -31,9 +31,7 @@ def test_backend_verifies_a_real_pair(backend):
     v = verify(kfs[0], kfs[1], LoopConfig())
     assert v.ok, v.reason
     assert v.stats["pnp_inliers"] >= 30
-    Ta, Tb = (f.reference_pose.copy() for f in frames)
-    for T in (Ta, Tb):
-        T[:3, :3] = project_to_so3(T[:3, :3])
+    Ta, Tb = (f.reference_pose for f in frames)
     E = np.linalg.inv(np.linalg.inv(Ta) @ Tb) @ v.T_ab
     assert np.linalg.norm(E[:3, 3]) < 0.03 and np.degrees(rotation_angle(E[:3, :3])) < 1.0
 

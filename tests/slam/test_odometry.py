@@ -10,7 +10,7 @@ from support import SEVENSCENES, need
 from a2s_slam.capture import open_capture
 from a2s_slam.capture.ingest import IngestConfig, ingest
 from a2s_slam.capture.workspace import Workspace
-from a2s_slam.geometry import project_to_so3, rotation_angle
+from a2s_slam.geometry import rotation_angle
 from a2s_slam.loops import LoopConfig
 from a2s_slam.odometry import OdometryConfig, run_odometry
 from a2s_slam.pointcloud import icp_information, icp_pyramid, overlap, points_from_depth, refine_icp
@@ -28,7 +28,6 @@ def test_kiss_icp_odometry_on_a_7scenes_slice(sevenscenes_slice, tmp_path):
     video = ws.video("kitchen")
     odo = run_odometry(video, OdometryConfig())
     gt = video.poses("reference")
-    gt[:, :3, :3] = [project_to_so3(R) for R in gt[:, :3, :3]]
     assert odo.source == "kiss-icp" and odo.T_odom_cam.shape == (30, 4, 4)
     err = _aligned_errors(odo.T_odom_cam, gt)
     path = np.linalg.norm(np.diff(gt[:, :3, 3], axis=0), axis=1).sum()

@@ -14,7 +14,6 @@ from a2s_slam.capture import open_capture
 from a2s_slam.capture.ingest import IngestConfig, ingest
 from a2s_slam.capture.workspace import Workspace
 from a2s_slam.evaluate import align, registration_errors
-from a2s_slam.geometry import project_to_so3
 from a2s_slam.pipeline import RegisterConfig, register
 from a2s_slam.registration_store import load_registration
 
@@ -78,7 +77,7 @@ def test_scene_frame_is_gravity_aligned(registered):
     regs = load_registration(ws)
     gt, est = ws.video("walk").poses("reference")[0], regs["walk"].T_world_cam[0]
     # gravity seen from the first camera: from the dataset, and from our scene frame (down is -z)
-    g_cam_truth = project_to_so3(gt[:3, :3]).T @ gravity
+    g_cam_truth = gt[:3, :3].T @ gravity
     g_cam_ours = est[:3, :3].T @ np.array([0, 0, -1.0])
     angle = np.degrees(np.arccos(np.clip(g_cam_truth @ g_cam_ours / np.linalg.norm(g_cam_truth), -1, 1)))
     assert angle < 5.0, f"gravity off by {angle:.1f} deg ({report['floor']['note']})"

@@ -1,5 +1,7 @@
 """7-Scenes / 3DMatch style folder: ``frame-N.color.jpg|png``, ``frame-N.depth.png`` (uint16 mm),
-optional ``frame-N.pose.txt`` (4x4 camera-to-world, OpenCV axes), ``camera-intrinsics.txt``
+optional ``frame-N.pose.txt`` (4x4 camera-to-world, OpenCV axes; 7-Scenes' rotations are orthonormal
+only to about 4e-4, which is worth up to a degree in a trace-based angle, so the adapter gives the nearest
+rotation), ``camera-intrinsics.txt``
 (the depth camera's 3x3 K) and optionally ``color-intrinsics.txt`` (the colour camera's 3x3 K),
 each in the folder or its parent.
 
@@ -18,6 +20,7 @@ import numpy as np
 from a2s_slam.capture import imageio
 from a2s_slam.capture.frame import CaptureSource, EncodedImage, FrameMeta
 from a2s_slam.errors import CaptureError
+from a2s_slam.geometry import project_to_so3
 
 FRAME_RE = re.compile(r"^frame-(\d+)\.(color\.(?:jpg|png)|depth\.png|pose\.txt)$")
 SOURCE_FPS = 30.0
@@ -84,7 +87,10 @@ class SevenScenesSource(CaptureSource):
             T = np.loadtxt(f, dtype=np.float64).reshape(4, 4)
         except (ValueError, OSError):
             return None  # an unreadable pose only loses the reference for this frame
-        return T if np.all(np.isfinite(T)) else None
+        if not np.all(np.isfinite(T)):
+            return None
+        T[:3, :3] = project_to_so3(T[:3, :3])
+        return T
 
     def timestamps(self) -> np.ndarray:
         return np.asarray(self.ids, dtype=np.float64) / SOURCE_FPS
