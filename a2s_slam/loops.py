@@ -51,6 +51,10 @@ class LoopConfig(StrictModel):
     # distance 2x) by generalized ICP (plane to plane) or point to plane: on 7-Scenes generalized at 1.5 cm
     # gave 3.4 cm ATE, point to plane at 2 then 1 cm (the default until 2026-12-24) 3.8 cm (BENCHMARKS.md)
     icp_refine_method: IcpMethod = "generalized"
+    # the refinement stops once an iteration changes fitness and inlier RMSE by less than this (relative):
+    # Open3D's 1e-6 ran every iteration on noisy depth, drifting along surfaces; 1e-4 took the refinement
+    # 3.6x less time on the demo and 1.8x less on 7-Scenes, its loops as close to the truth (BENCHMARKS.md)
+    icp_refine_tolerance: float = 1e-4
     min_icp_fitness: float = 0.5  # fraction of b's points with a match in a after ICP
     max_icp_rmse: float = 0.04  # m (demo: median 3.2 cm over the pairs that reach ICP, at the 4 cm voxel)
     max_icp_correction: float = 0.25  # m: ICP moving far from its start (PnP, or a localizer seed) means one is wrong
@@ -212,7 +216,7 @@ def _refine_icp(a: Keyframe, b: Keyframe, T_init: np.ndarray, stats: dict, confi
     # (at the coarse clouds and distance) so that what enters the graph is what was checked
     voxels = config.icp_refine_voxels
     T_fine = refine_icp([a.icp_cloud(v) for v in voxels], [b.icp_cloud(v) for v in voxels], T_ab, voxels,
-                        config.icp_refine_method, config.icp_iterations)
+                        config.icp_refine_method, config.icp_iterations, config.icp_refine_tolerance)
     shift, shift_deg = _motion(T_ab, T_fine)
     fitness, rmse = fit_quality(source, target, T_fine, config.icp_max_distance)
     stats.update(refine_shift=shift, refine_shift_deg=shift_deg, refined_fitness=fitness, refined_rmse=rmse)

@@ -87,11 +87,13 @@ def icp_cloud(points: np.ndarray, voxel: float) -> o3d.geometry.PointCloud:
 
 
 def point_to_plane(source: o3d.geometry.PointCloud, target: o3d.geometry.PointCloud, T: np.ndarray,
-                   max_distance: float, iterations: int = 30):
-    """Open3D point-to-plane ICP of ``source`` onto ``target`` from ``T``; Open3D's RegistrationResult."""
-    return o3d.pipelines.registration.registration_icp(
-        source, target, max_distance, T, o3d.pipelines.registration.TransformationEstimationPointToPlane(),
-        o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=iterations))
+                   max_distance: float, iterations: int = 30, tolerance: float = 1e-6):
+    """Open3D point-to-plane ICP of ``source`` onto ``target`` from ``T``, stopping after ``iterations`` or
+    once an iteration changes the fitness and the inlier RMSE by less than ``tolerance`` (relative; 1e-6 is
+    Open3D's default); Open3D's RegistrationResult."""
+    reg = o3d.pipelines.registration
+    return reg.registration_icp(source, target, max_distance, T, reg.TransformationEstimationPointToPlane(),
+                                reg.ICPConvergenceCriteria(tolerance, tolerance, iterations))
 
 
 def icp_pyramid(points: np.ndarray, voxels: list[float]) -> list[o3d.geometry.PointCloud]:
@@ -100,14 +102,14 @@ def icp_pyramid(points: np.ndarray, voxels: list[float]) -> list[o3d.geometry.Po
 
 
 def generalized_icp(source: o3d.geometry.PointCloud, target: o3d.geometry.PointCloud, T: np.ndarray,
-                    max_distance: float, iterations: int = 30):
+                    max_distance: float, iterations: int = 30, tolerance: float = 1e-6):
     """Open3D's generalized ICP of ``source`` onto ``target`` from ``T`` (Segal, Haehnel and Thrun, RSS
     2009: plane to plane, each point's covariance flat along its normal, so both clouds' surfaces count,
-    not only the target's); Open3D's RegistrationResult."""
+    not only the target's), stopping as ``point_to_plane`` does; Open3D's RegistrationResult."""
     reg = o3d.pipelines.registration
     return reg.registration_generalized_icp(source, target, max_distance, T,
                                             reg.TransformationEstimationForGeneralizedICP(),
-                                            reg.ICPConvergenceCriteria(max_iteration=iterations))
+                                            reg.ICPConvergenceCriteria(tolerance, tolerance, iterations))
 
 
 ICP_METHODS = {"point_to_plane": point_to_plane, "generalized": generalized_icp}
@@ -115,11 +117,11 @@ IcpMethod = Literal["point_to_plane", "generalized"]
 
 
 def refine_icp(pyramid_i: list, pyramid_j: list, T_ij: np.ndarray, voxels: list[float], method: IcpMethod,
-               iterations: int = 30) -> np.ndarray:
+               iterations: int = 30, tolerance: float = 1e-6) -> np.ndarray:
     """``T_ij`` (pose of j in i) refined coarse to fine: ICP (``method``, of ``ICP_METHODS``) of j's cloud
     onto i's at each voxel size of the pyramids (``icp_pyramid``) in turn, correspondences within twice
-    the voxel."""
+    the voxel, each stage stopping after ``iterations`` or at the relative ``tolerance``."""
     icp = ICP_METHODS[method]
     for target, source, voxel in zip(pyramid_i, pyramid_j, voxels, strict=True):
-        T_ij = np.asarray(icp(source, target, T_ij, 2 * voxel, iterations).transformation)
+        T_ij = np.asarray(icp(source, target, T_ij, 2 * voxel, iterations, tolerance).transformation)
     return T_ij

@@ -119,7 +119,7 @@ def main() -> None:
         for a, b, _, T, T_ref in coarse:
             ka, kb = keyframes[a], keyframes[b]
             T = refine_icp([ka.icp_cloud(v) for v in voxels], [kb.icp_cloud(v) for v in voxels], T, voxels, method,
-                           config.loops.icp_iterations)
+                           config.loops.icp_iterations, config.loops.icp_refine_tolerance)
             out.append(error(T_ref, T))
         per_loop[name] = np.array(out)
         seconds[name] = time.perf_counter() - t

@@ -50,6 +50,7 @@ loops:
   icp_refine_voxels:
   - 0.015
   icp_refine_method: generalized  # or point_to_plane (at 0.02 then 0.01: the default until 2026-12-24)
+  icp_refine_tolerance: 1.0e-04  # Open3D's default 1e-6 until 2026-12-24
   min_icp_fitness: 0.5
   max_icp_rmse: 0.04
   max_icp_correction: 0.25

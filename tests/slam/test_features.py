@@ -76,3 +76,13 @@ def test_the_pnp_seed_changes_ransacs_draw_not_the_verified_pose():
     assert len({v.stats["pnp_inliers"] for v in runs}) > 1  # the seed reaches RANSAC (328 and 330 inliers)
     for v in runs[1:]:  # and ICP takes every draw's pose to the same loop
         assert np.abs(v.T_ab - runs[0].T_ab).max() < 1e-3
+
+
+def test_the_refinement_stops_at_the_configured_tolerance():
+    """Open3D's default tolerance (1e-6) and the loops' 1e-4 end at the same loop on a real pair, one
+    that stops after the first iteration does not. Measured: 1e-16 m apart, and 1.1 mm."""
+    kfs, _ = real_pair()
+    runs = {tol: verify(kfs[0], kfs[1], LoopConfig(icp_refine_tolerance=tol)) for tol in (1e-6, 1e-4, 0.9)}
+    assert all(v.ok for v in runs.values())
+    apart = {tol: np.linalg.norm(v.T_ab[:3, 3] - runs[1e-6].T_ab[:3, 3]) for tol, v in runs.items()}
+    assert apart[1e-4] < 1e-4 and apart[0.9] > 5e-4, apart

@@ -65,9 +65,10 @@ def test_device_poses_are_the_odometry_where_present(record3d_slice, tmp_path):
 
 
 def test_both_icp_refinements_recover_a_perturbation_on_a_real_pair():
-    """Generalized ICP at 1.5 cm (the loops' default) and point to plane at 2 then 1 cm (the odometry
-    edges') each bring a pose 2.9 cm and 2 deg off back to 7-Scenes' reference (good to about a
-    centimetre); the method is really switched. Measured: 0.21 cm / 0.05 deg and 0.17 cm / 0.05 deg."""
+    """Generalized ICP at 1.5 cm (the loops' default, stopping at their tolerance) and point to plane at 2
+    then 1 cm (the odometry edges') each bring a pose 2.9 cm and 2 deg off back to 7-Scenes' reference
+    (good to about a centimetre); the method is really switched. Measured: 0.21 cm / 0.04 deg and
+    0.17 cm / 0.05 deg (the loops at Open3D's default tolerance: 0.21 cm / 0.05 deg)."""
     source = open_capture(need(SEVENSCENES))
 
     def frame(k):
@@ -79,9 +80,10 @@ def test_both_icp_refinements_recover_a_perturbation_on_a_real_pair():
     start = T_true @ gtsam.Pose3.Expmap(np.r_[np.radians([1.2, -1.2, 1.0]), [0.02, 0.015, -0.015]]).matrix()
     refined = {}
     loops, odometry = LoopConfig(), OdometryConfig()
-    for method, voxels in ((loops.icp_refine_method, loops.icp_refine_voxels),
-                           (odometry.refine_method, odometry.refine_voxels)):
-        T = refine_icp(icp_pyramid(P_i, voxels), icp_pyramid(P_j, voxels), start, voxels, method)
+    for method, voxels, stop in ((loops.icp_refine_method, loops.icp_refine_voxels,
+                                  (loops.icp_iterations, loops.icp_refine_tolerance)),
+                                 (odometry.refine_method, odometry.refine_voxels, ())):
+        T = refine_icp(icp_pyramid(P_i, voxels), icp_pyramid(P_j, voxels), start, voxels, method, *stop)
         E = np.linalg.inv(T_true) @ T
         t, r = np.linalg.norm(E[:3, 3]), np.degrees(rotation_angle(E[:3, :3]))
         assert t < 0.01 and r < 0.5, (method, t, r)
