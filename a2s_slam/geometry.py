@@ -58,6 +58,12 @@ def rotation_angle(R) -> float:
     return float(np.arccos(c))
 
 
+def pose_difference(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, float]:
+    """(metres, degrees) of T_a⁻¹ T_b: how far pose b is moved and turned from pose a."""
+    D = np.linalg.inv(T_a) @ T_b
+    return float(np.linalg.norm(D[:3, 3])), float(np.degrees(rotation_angle(D[:3, :3])))
+
+
 def adjoint(T: np.ndarray) -> np.ndarray:
     """6x6 adjoint of SE(3) transforms (..., 4, 4) in GTSAM's tangent order (rotation, then
     translation): T exp(xi) = exp(Ad(T) xi) T."""

@@ -19,7 +19,7 @@ import poselib
 
 from a2s_slam.config import StrictModel
 from a2s_slam.features import Features, match
-from a2s_slam.geometry import rotation_angle
+from a2s_slam.geometry import pose_difference
 from a2s_slam.pointcloud import (
     IcpMethod,
     fit_quality,
@@ -197,7 +197,7 @@ def _refine_icp(a: Keyframe, b: Keyframe, T_init: np.ndarray, stats: dict, confi
     target, source = a.icp_cloud(config.icp_voxel), b.icp_cloud(config.icp_voxel)
     result = point_to_plane(source, target, T_init, config.icp_max_distance, config.icp_iterations)
     T_ab = np.asarray(result.transformation)
-    correction, correction_deg = _motion(T_init, T_ab)
+    correction, correction_deg = pose_difference(T_init, T_ab)
     stats.update(icp_fitness=float(result.fitness), icp_rmse=float(result.inlier_rmse), icp_correction=correction,
                  icp_correction_deg=correction_deg)
     failed = _gates(a, b, stats, (
@@ -217,7 +217,7 @@ def _refine_icp(a: Keyframe, b: Keyframe, T_init: np.ndarray, stats: dict, confi
     voxels = config.icp_refine_voxels
     T_fine = refine_icp([a.icp_cloud(v) for v in voxels], [b.icp_cloud(v) for v in voxels], T_ab, voxels,
                         config.icp_refine_method, config.icp_iterations, config.icp_refine_tolerance)
-    shift, shift_deg = _motion(T_ab, T_fine)
+    shift, shift_deg = pose_difference(T_ab, T_fine)
     fitness, rmse = fit_quality(source, target, T_fine, config.icp_max_distance)
     stats.update(refine_shift=shift, refine_shift_deg=shift_deg, refined_fitness=fitness, refined_rmse=rmse)
     failed = _gates(a, b, stats, (
@@ -236,9 +236,3 @@ def _gates(a: Keyframe, b: Keyframe, stats: dict, checks) -> Verification | None
     """The failed verification of the first (failed, reason) check that failed; None when all passed."""
     reason = next((reason for bad, reason in checks if bad), None)
     return None if reason is None else Verification(a.key, b.key, False, reason, stats=stats)
-
-
-def _motion(T_from: np.ndarray, T_to: np.ndarray) -> tuple[float, float]:
-    """(metres, degrees) between two poses."""
-    D = np.linalg.inv(T_from) @ T_to
-    return float(np.linalg.norm(D[:3, 3])), float(np.degrees(rotation_angle(D[:3, :3])))

@@ -17,7 +17,7 @@ import numpy as np
 
 from a2s_slam.config import config_hash
 from a2s_slam.floor import FloorConfig, estimate_floor
-from a2s_slam.geometry import rotation_angle
+from a2s_slam.geometry import pose_difference
 from a2s_slam.localizer import Localizer, LocalizerConfig, Prediction, evenly_spaced, train_localizer
 from a2s_slam.log import log, progress
 from a2s_slam.pointcloud import transform
@@ -99,9 +99,8 @@ def seed_videos(loc: Localizer, tracks, config: LocalizerConfig, tolerance_m: fl
             for n in np.argsort([pred.sigma_trans[k] for k in found])[:candidates]:  # the most certain frames
                 agree = 0
                 for T_o, k in zip(odo, found):
-                    E = np.linalg.inv(hyps[n] @ T_o) @ pred.T_world_cam[k]  # where it puts k against k's seed
-                    agree += bool(np.linalg.norm(E[:3, 3]) < tolerance_m
-                                  and np.degrees(rotation_angle(E[:3, :3])) < tolerance_deg)
+                    metres, degrees = pose_difference(hyps[n] @ T_o, pred.T_world_cam[k])  # where it puts k
+                    agree += bool(metres < tolerance_m and degrees < tolerance_deg)  # against k's seed
                 if agree > support:
                     best, support = hyps[n], agree
             seeds.support[t.name] = (int(support), len(found))

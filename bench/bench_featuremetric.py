@@ -29,7 +29,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from a2s_slam.capture import open_capture  # noqa: E402
 from a2s_slam.featuremetric import FeaturemetricConfig, dense_features, refine  # noqa: E402
-from a2s_slam.geometry import rotation_angle  # noqa: E402
+from a2s_slam.geometry import pose_difference  # noqa: E402
 from a2s_slam.pointcloud import icp_pyramid, points_from_depth, refine_icp  # noqa: E402
 
 DATA = ROOT.parent / "shared" / "data" / "7scenes-redkitchen"
@@ -44,11 +44,6 @@ def load(source, k: int):
     """RGB, depth (m) and reference pose of frame number ``k``, through the 7-Scenes capture adapter."""
     i = source.ids.index(k)
     return source.read_rgb(i).decode(), source.read_depth(i), source.meta(i).reference_pose
-
-
-def error(T_true: np.ndarray, T: np.ndarray) -> tuple[float, float]:
-    E = np.linalg.inv(T_true) @ T
-    return float(np.linalg.norm(E[:3, 3])), float(np.degrees(rotation_angle(E[:3, :3])))
 
 
 def main() -> None:
@@ -88,7 +83,8 @@ def main() -> None:
                     t_icp = time.perf_counter() - t
                     e = gtsam.Pose3.Logmap(gtsam.Pose3(np.linalg.inv(T_true) @ res.T_ij))
                     runs.append(dict(i=i, j=j, gap=gap, size_m=size_m, size_deg=size_deg,
-                                     featuremetric=error(T_true, res.T_ij), icp=error(T_true, T_icp),
+                                     featuremetric=pose_difference(T_true, res.T_ij),
+                                     icp=pose_difference(T_true, T_icp),
                                      converged=res.converged, iterations=res.iterations,
                                      inlier_share=res.inliers / max(res.points, 1),
                                      normalised_error=float(e @ res.information @ e),

@@ -29,7 +29,7 @@ sys.path.insert(0, str(ROOT))
 from a2s_slam.capture.workspace import Workspace  # noqa: E402
 from a2s_slam.config import load_config  # noqa: E402
 from a2s_slam.evaluate import reference_poses  # noqa: E402
-from a2s_slam.geometry import rotation_angle  # noqa: E402
+from a2s_slam.geometry import pose_difference  # noqa: E402
 from a2s_slam.log import progress, setup_logging  # noqa: E402
 from a2s_slam.loops import verify  # noqa: E402
 from a2s_slam.pipeline import RegisterConfig, cached_keyframes, cached_odometry  # noqa: E402
@@ -59,8 +59,8 @@ def keyframes_and_references(ws: Workspace, config: RegisterConfig, folder: Path
 
 def error(T_ref: np.ndarray, T: np.ndarray) -> tuple[float, float]:
     """(cm, deg) between two relative poses."""
-    E = np.linalg.inv(T_ref) @ T
-    return float(100 * np.linalg.norm(E[:3, 3])), float(np.degrees(rotation_angle(E[:3, :3])))
+    metres, degrees = pose_difference(T_ref, T)
+    return 100 * metres, degrees
 
 
 def summary(errors: np.ndarray) -> dict:

@@ -7,7 +7,7 @@ from support import SEVENSCENES, need
 
 from a2s_slam.capture import open_capture
 from a2s_slam.featuremetric import FeaturemetricConfig, dense_features, refine, se3_exp
-from a2s_slam.geometry import rotation_angle
+from a2s_slam.geometry import pose_difference
 
 
 def _frame(source, k: int):
@@ -35,12 +35,8 @@ def test_refinement_recovers_a_perturbation_on_a_real_pair():
 
     result = refine(fi, fj, depth_i, K, K, start, config, K_depth)
 
-    def error(T):
-        E = np.linalg.inv(T_true) @ T
-        return np.linalg.norm(E[:3, 3]), np.degrees(rotation_angle(E[:3, :3]))
-
-    t0, r0 = error(start)
-    t1, r1 = error(result.T_ij)
+    t0, r0 = pose_difference(T_true, start)
+    t1, r1 = pose_difference(T_true, result.T_ij)
     assert t0 > 0.025 and r0 > 1.9
     # the reference poses themselves are good to about a centimetre (KinectFusion)
     assert t1 < 0.01 and r1 < 0.5, f"{100 * t1:.2f} cm, {r1:.2f} deg after refinement"

@@ -9,7 +9,7 @@ from support import SEVENSCENES, need
 
 from a2s_slam.capture import open_capture
 from a2s_slam.features import FeatureConfig, extract
-from a2s_slam.geometry import rotation_angle
+from a2s_slam.geometry import pose_difference
 from a2s_slam.loops import Keyframe, LoopConfig, lift, verify
 from a2s_slam.odometry import OdometryConfig, frame_points
 
@@ -32,8 +32,8 @@ def test_backend_verifies_a_real_pair(backend):
     assert v.ok, v.reason
     assert v.stats["pnp_inliers"] >= 30
     Ta, Tb = (f.reference_pose for f in frames)
-    E = np.linalg.inv(np.linalg.inv(Ta) @ Tb) @ v.T_ab
-    assert np.linalg.norm(E[:3, 3]) < 0.03 and np.degrees(rotation_angle(E[:3, :3])) < 1.0
+    metres, degrees = pose_difference(np.linalg.inv(Ta) @ Tb, v.T_ab)
+    assert metres < 0.03 and degrees < 1.0
 
 
 def test_an_unknown_backend_is_an_error_naming_the_key(tmp_path):

@@ -10,7 +10,7 @@ from support import SEVENSCENES, need
 from a2s_slam.capture import open_capture
 from a2s_slam.capture.ingest import IngestConfig, ingest
 from a2s_slam.capture.workspace import Workspace
-from a2s_slam.geometry import rotation_angle
+from a2s_slam.geometry import pose_difference, rotation_angle
 from a2s_slam.loops import LoopConfig
 from a2s_slam.odometry import OdometryConfig, run_odometry
 from a2s_slam.pointcloud import icp_information, icp_pyramid, overlap, points_from_depth, refine_icp
@@ -84,8 +84,7 @@ def test_both_icp_refinements_recover_a_perturbation_on_a_real_pair():
                                   (loops.icp_iterations, loops.icp_refine_tolerance)),
                                  (odometry.refine_method, odometry.refine_voxels, ())):
         T = refine_icp(icp_pyramid(P_i, voxels), icp_pyramid(P_j, voxels), start, voxels, method, *stop)
-        E = np.linalg.inv(T_true) @ T
-        t, r = np.linalg.norm(E[:3, 3]), np.degrees(rotation_angle(E[:3, :3]))
+        t, r = pose_difference(T_true, T)
         assert t < 0.01 and r < 0.5, (method, t, r)
         refined[method] = T
     assert set(refined) == {"generalized", "point_to_plane"}
