@@ -99,8 +99,9 @@ def seed_videos(loc: Localizer, tracks, config: LocalizerConfig, tolerance_m: fl
             for n in np.argsort([pred.sigma_trans[k] for k in found])[:candidates]:  # the most certain frames
                 agree = 0
                 for T_o, k in zip(odo, found):
-                    metres, degrees = pose_difference(hyps[n] @ T_o, pred.T_world_cam[k])  # where it puts k
-                    agree += bool(metres < tolerance_m and degrees < tolerance_deg)  # against k's seed
+                    # where the hypothesis puts k, against k's own seed
+                    metres, degrees = pose_difference(hyps[n] @ T_o, pred.T_world_cam[k])
+                    agree += bool(metres < tolerance_m and degrees < tolerance_deg)
                 if agree > support:
                     best, support = hyps[n], agree
             seeds.support[t.name] = (int(support), len(found))
