@@ -16,7 +16,6 @@ from kiss_icp.config import KISSConfig
 from kiss_icp.config.config import AdaptiveThresholdConfig, DataConfig, MappingConfig, RegistrationConfig
 from kiss_icp.kiss_icp import KissICP
 
-from a2s_slam.capture.frame import Frame
 from a2s_slam.capture.workspace import StoredVideo
 from a2s_slam.config import StrictModel
 from a2s_slam.geometry import rotation_angle
@@ -87,11 +86,11 @@ def kiss_icp(config: OdometryConfig) -> KissICP:
         registration=RegistrationConfig(max_num_iterations=config.max_iterations, max_num_threads=config.threads)))
 
 
-def frame_points(frame: Frame, config: OdometryConfig) -> np.ndarray:
+def frame_points(depth: np.ndarray, K_depth: np.ndarray, config: OdometryConfig) -> np.ndarray:
     """Camera-frame points of a frame's depth, subsampled and range-limited as odometry uses them."""
-    h, w = frame.depth.shape
+    h, w = depth.shape
     step = max(1, int(np.sqrt(h * w / config.target_points)))
-    return points_from_depth(frame.depth, frame.K_depth, step, config.min_range, config.max_range)
+    return points_from_depth(depth, K_depth, step, config.min_range, config.max_range)
 
 
 def run_odometry(video: StoredVideo, config: OdometryConfig) -> Odometry:
@@ -103,7 +102,7 @@ def run_odometry(video: StoredVideo, config: OdometryConfig) -> Odometry:
     with progress() as bar:
         task = bar.add_task(f"odometry {video.name}", total=len(video))
         for k in range(len(video)):
-            points = frame_points(video.read(k), config)
+            points = frame_points(video.read_depth(k), video.frames[k].meta.K_depth, config)
             if use_device:  # phone poses, re-expressed relative to the first frame
                 T = np.linalg.inv(device[0]) @ device[k]
             else:

@@ -253,7 +253,7 @@ def cached_keyframes(ws, video, odometry: Odometry, number: int, config: Registe
             else:
                 feats = extract(frame.rgb, config.features)
                 new.update({prefix + k: v for k, v in to_npz(feats).items()})
-            points = frame_points(frame, config.odometry)
+            points = frame_points(frame.depth, frame.K_depth, config.odometry)
             dense = None
             if with_dense:  # stored as float16 (half the disk); used as stored, so a rerun is identical
                 if str(index) not in maps:

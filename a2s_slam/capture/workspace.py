@@ -300,7 +300,13 @@ class StoredVideo:
         f = self.frames[k]
         root = self.ws.path
         rgb = imageio.decode_rgb((root / f.rgb).read_bytes(), str(root / f.rgb))
-        depth = imageio.decode_lzfse((root / f.depth).read_bytes(), str(root / f.depth), np.float32, f.depth_hw)
+        depth = self.read_depth(k)
         conf = None if f.conf is None else imageio.decode_lzfse((root / f.conf).read_bytes(), str(root / f.conf),
                                                                 np.uint8, f.depth_hw)
         return Frame(f.meta, rgb, depth, conf)
+
+    def read_depth(self, k: int) -> np.ndarray:
+        """The k-th stored frame's depth alone (odometry needs no colour: decoding it took 60 % of a read)."""
+        f = self.frames[k]
+        path = self.ws.path / f.depth
+        return imageio.decode_lzfse(path.read_bytes(), str(path), np.float32, f.depth_hw)

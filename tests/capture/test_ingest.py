@@ -46,6 +46,7 @@ def test_ingest_record3d_at_working_rate(record3d_slice, tmp_path):
     stored, original = video.read(4), src.read(12)
     np.testing.assert_array_equal(stored.rgb, original.rgb)  # the JPEG is copied, not re-encoded
     np.testing.assert_array_equal(stored.depth, original.depth)
+    np.testing.assert_array_equal(video.read_depth(4), original.depth)  # what odometry reads, without the colour
     np.testing.assert_array_equal(stored.confidence, original.confidence)
     np.testing.assert_array_equal(video.poses("device")[4], original.device_pose)
     assert np.isnan(video.poses("reference")).all()

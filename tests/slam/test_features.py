@@ -19,8 +19,8 @@ def real_pair(backend: str = "xfeat"):
     source = open_capture(need(SEVENSCENES))
     config = FeatureConfig(backend=backend)
     frames = [source.read(i) for i in (0, 15)]
-    return [Keyframe(k, "kitchen", k, extract(f.rgb, config), frame_points(f, OdometryConfig()), f.K_rgb, f.K_depth,
-                     f.depth) for k, f in enumerate(frames)], frames
+    return [Keyframe(k, "kitchen", k, extract(f.rgb, config), frame_points(f.depth, f.K_depth, OdometryConfig()),
+                     f.K_rgb, f.K_depth, f.depth) for k, f in enumerate(frames)], frames
 
 
 @pytest.mark.parametrize("backend", ["xfeat", "sift"])
