@@ -1,7 +1,7 @@
 """Scale: the synthetic `month` preset (walkthrough + 26 videos over 9 days), registered incrementally
 and in one batch, side by side.
 
-    python bench/bench_register_month.py [--captures DIR]   # writes bench/results/register_month.json
+    python bench/bench_register_month.py [--captures DIR] [--tag T]   # writes bench/results/register_month[-T].json
 
 Steps, each in its own process so that its time and peak memory are its own:
   1. `first25`:     ingest the walkthrough and the first 25 videos into workspace A and register them;
@@ -83,6 +83,7 @@ def main():
     import argparse
     p = argparse.ArgumentParser()
     p.add_argument("--captures", type=Path, default=WORK / "captures")
+    p.add_argument("--tag", default="", help="suffix of the result file")
     p.add_argument("--stage", help=argparse.SUPPRESS)
     p.add_argument("--stages", default=",".join(STAGES), help="the steps to run (first25 also reruns incremental: "
                    "it starts workspace A again)")
@@ -123,7 +124,8 @@ def main():
     timed = st["incremental"] is not None and st["batch"] is not None
     result["incremental_over_batch_time"] = (st["incremental"]["register_s"] / st["batch"]["register_s"]
                                              if timed else None)
-    name = "register_month" + ("" if len(run) == len(STAGES) else "-rerun-" + "-".join(run))
+    name = ("register_month" + ("" if len(run) == len(STAGES) else "-rerun-" + "-".join(run))
+            + (f"-{args.tag}" if args.tag else ""))
     out = ROOT / "bench" / "results" / f"{name}.json"
     out.write_text(json.dumps(result, indent=2))
     c = result["comparison"]
