@@ -752,26 +752,29 @@ def _components(keys, edges) -> list[set[int]]:
     return sorted(groups.values(), key=lambda s: (-len(s), min(s)))
 
 
-# ---- non-keyframes follow their keyframes ---------------------------------------------------------
-def attach_to_keyframes(frame_times, keyframe_times, rule: Literal["nearest", "preceding"] = "nearest") -> np.ndarray:
-    """Index (into ``keyframe_times``, sorted ascending) of the keyframe each frame follows."""
-    kf = np.asarray(keyframe_times, dtype=np.float64)
-    t = np.asarray(frame_times, dtype=np.float64)
-    after = np.clip(np.searchsorted(kf, t, side="right"), 1, len(kf))  # first keyframe later than t
-    before = after - 1
-    if rule == "preceding":
-        return before
-    nxt = np.minimum(after, len(kf) - 1)
-    return np.where(np.abs(kf[nxt] - t) < np.abs(t - kf[before]), nxt, before)
+# ---- every frame between its keyframes -----------------------------------------------------------
+def between_keyframes(T_odom: np.ndarray, keyframes, T_new_kf: np.ndarray) -> np.ndarray:
+    """Every frame placed from its odometry and its two neighbouring keyframes' new poses.
 
-
-def follow_keyframes(T_world_frames_old: np.ndarray, parents, T_world_kf_old: dict[int, np.ndarray],
-                     T_world_kf_new: dict[int, np.ndarray]) -> np.ndarray:
-    """Move each frame rigidly with its keyframe: T_new = T_new_kf @ inv(T_old_kf) @ T_old.
-
-    ``T_world_frames_old`` is (N, 4, 4) (the odometry poses), ``parents`` the N keyframe keys.
+    Between keyframes a and b, the graph corrects the odometry's a-to-b motion by F (in a's frame:
+    T_new_a⁻¹ T_new_b = F · T_odom_a⁻¹ T_odom_b); a frame s of the way from a to b gets s of it,
+    T_new = T_new_a · Exp(s · Log F) · T_odom_a⁻¹ T_odom, so the odometry's drift between the two is
+    spread over the frames instead of jumping at the midpoint. Frames before the first or after the
+    last keyframe follow it rigidly. ``T_odom`` is (N, 4, 4), ``keyframes`` the K sorted frame indices,
+    ``T_new_kf`` their (K, 4, 4) new poses.
     """
-    out = np.empty_like(np.asarray(T_world_frames_old, dtype=np.float64))
-    for n, (T, k) in enumerate(zip(T_world_frames_old, parents)):
-        out[n] = T_world_kf_new[k] @ np.linalg.inv(T_world_kf_old[k]) @ T
+    kf = np.asarray(keyframes, dtype=np.int64)
+    inv_odom_kf = np.linalg.inv(T_odom[kf])
+    out = np.empty_like(np.asarray(T_odom, dtype=np.float64))
+    for n in range(len(T_odom)):
+        b = int(np.searchsorted(kf, n))  # the first keyframe at or after n
+        if b == 0 or b == len(kf) or kf[b] == n:
+            a, s = min(b, len(kf) - 1), 0.0
+        else:
+            a, s = b - 1, (n - kf[b - 1]) / (kf[b] - kf[b - 1])
+        step = np.eye(4)
+        if s > 0:
+            F = np.linalg.inv(T_new_kf[a]) @ T_new_kf[b] @ np.linalg.inv(inv_odom_kf[a] @ T_odom[kf[b]])
+            step = gtsam.Pose3.Expmap(s * gtsam.Pose3.Logmap(gtsam.Pose3(F))).matrix()
+        out[n] = T_new_kf[a] @ step @ inv_odom_kf[a] @ T_odom[n]
     return out

@@ -27,7 +27,7 @@ from a2s_slam.featuremetric import DenseFeatures, FeaturemetricConfig, cache_tag
 from a2s_slam.features import FeatureConfig, extract, from_npz, to_npz
 from a2s_slam.floor import FloorConfig, estimate_floor
 from a2s_slam.geometry import rotation_angle
-from a2s_slam.graph import Edge, GraphConfig, PoseGraph, attach_to_keyframes, follow_keyframes
+from a2s_slam.graph import Edge, GraphConfig, PoseGraph, between_keyframes
 from a2s_slam.localizer import LocalizerConfig
 from a2s_slam.log import log, progress
 from a2s_slam.loops import Keyframe, LoopConfig, Verification, candidates, verify
@@ -174,7 +174,7 @@ def _register(ws: Workspace, names: list[str], walkthrough: str, config: Registe
     states = video_states(tracks, checks, placement, result, edge_ids, seeds)  # honest failure
     with _timed(timings, "floor"):
         floor = align_floor(tracks[0], result.poses, config.floor)  # gravity up, floor at z = 0
-    registrations = frame_poses(tracks, result.poses, states, floor.T_scene_world)  # non-keyframes follow
+    registrations = frame_poses(tracks, result.poses, states, floor.T_scene_world)  # every frame, between its keyframes
     report = make_report(tracks, pairs, checks, placement, result, edge_ids, dense_ids, states, floor, timings)
     report["localizer"] = localizer_report(tracks, seeds, result, prior_ids, config.localizer)
     save_registration(ws, registrations, graph_in_scene_frame(graph, result, floor.T_scene_world),
@@ -532,7 +532,7 @@ def align_floor(walk: Track, poses: dict[int, np.ndarray], config: FloorConfig):
 
 
 def frame_poses(tracks, poses, states, T_scene_world) -> list[VideoRegistration]:
-    """Every stored frame follows its nearest keyframe rigidly; unregistered videos get NaN poses."""
+    """Every stored frame placed between its keyframes (``between_keyframes``); unregistered videos get NaN."""
     out = []
     for t in tracks:
         n = len(t.video)
@@ -540,10 +540,8 @@ def frame_poses(tracks, poses, states, T_scene_world) -> list[VideoRegistration]
         T = np.full((n, 4, 4), np.nan)
         if st["state"] == "registered":
             kf_idx = t.odometry.keyframes
-            parents = kf_idx[attach_to_keyframes(np.arange(n), kf_idx)]
-            old = {t.key(i): t.odometry.T_odom_cam[i] for i in kf_idx}
-            new = {t.key(i): T_scene_world @ poses[t.key(i)] for i in kf_idx}
-            T = follow_keyframes(t.odometry.T_odom_cam, [t.key(i) for i in parents], old, new)
+            T = between_keyframes(t.odometry.T_odom_cam, kf_idx, np.array([T_scene_world @ poses[t.key(i)]
+                                                                           for i in kf_idx]))
         out.append(VideoRegistration(t.name, st["state"], st["reason"], T, t.odometry.keyframes, st["confidence"],
                                      t.version, walkthrough=t.number == 0))
     return out

@@ -10,14 +10,13 @@ import numpy as np
 import pytest
 from support import odometry_chain
 
-from a2s_slam.geometry import pose_from_quat_trans
+from a2s_slam.geometry import pose_from_quat_trans, rotation_angle
 from a2s_slam.graph import (
     Edge,
     GraphConfig,
     PoseGraph,
-    attach_to_keyframes,
+    between_keyframes,
     chi2_quantile,
-    follow_keyframes,
     info_from_g2o,
     info_to_g2o,
 )
@@ -279,19 +278,29 @@ def _write(text: str) -> Path:
     return Path(f.name)
 
 
-def test_non_keyframes_follow_their_keyframes():
-    kf_times = np.array([0.0, 1.0, 2.0])
-    frame_times = np.array([0.1, 0.6, 1.4, 2.5])
-    assert attach_to_keyframes(frame_times, kf_times).tolist() == [0, 1, 1, 2]
-    assert attach_to_keyframes(frame_times, kf_times, rule="preceding").tolist() == [0, 0, 1, 2]
-    old = {10: np.eye(4), 11: pose_from_quat_trans([0, 0, 0, 1], [1, 0, 0])}
-    new = {10: pose_from_quat_trans([0, 0, np.sin(0.25), np.cos(0.25)], [0, 2, 0]), 11: old[11]}
-    frames = np.stack([pose_from_quat_trans([0, 0, 0, 1], [0.5, 0, 0]),
-                       pose_from_quat_trans([0, 0, 0, 1], [1.2, 0, 0])])
-    moved = follow_keyframes(frames, [10, 11], old, new)
-    # Frame 0 keeps its pose relative to keyframe 10; frame 1's keyframe did not move.
-    assert np.allclose(np.linalg.inv(new[10]) @ moved[0], np.linalg.inv(old[10]) @ frames[0])
-    assert np.allclose(moved[1], frames[1])
+def test_frames_between_keyframes_share_the_correction_of_the_odometry_in_proportion():
+    # Odometry: a straight line along x at 0.1 m a frame, frames 0, 4 and 8 are keyframes.
+    odom = np.stack([pose_from_quat_trans([0, 0, 0, 1], [0.1 * n, 0, 0]) for n in range(10)])
+    keyframes = [0, 4, 8]
+    # The graph: the whole video 2 m up and turned 30 degrees about z, and frame 4 a further 0.08 m and
+    # 10 degrees on (the odometry's drift between keyframes 0 and 4), keyframe 8 kept that far on.
+    moved = pose_from_quat_trans([0, 0, np.sin(np.pi / 12), np.cos(np.pi / 12)], [0, 0, 2])
+    drift = pose_from_quat_trans([0, 0, np.sin(np.pi / 36), np.cos(np.pi / 36)], [0.08, 0, 0])
+    new = np.stack([moved @ odom[0], moved @ odom[0] @ drift @ odom[4], moved @ odom[0] @ drift @ odom[8]])
+    out = between_keyframes(odom, keyframes, new)
+    np.testing.assert_allclose(out[keyframes], new, atol=1e-12)  # keyframes keep the graph's poses
+    # between 4 and 8 the correction is the same at both ends: every frame moves rigidly with both
+    for n in (5, 6, 7, 9):  # 9: after the last keyframe, rigid with it
+        np.testing.assert_allclose(np.linalg.inv(new[1]) @ out[n], np.linalg.inv(odom[4]) @ odom[n], atol=1e-12)
+    # frame 2, halfway from 0 to 4, gets half the drift (Exp(Log(drift) / 2), here 5 degrees)
+    F = np.linalg.inv(new[0]) @ new[1] @ np.linalg.inv(np.linalg.inv(odom[0]) @ odom[4])
+    np.testing.assert_allclose(F, drift, atol=1e-12)
+    half = gtsam.Pose3.Expmap(0.5 * gtsam.Pose3.Logmap(gtsam.Pose3(drift))).matrix()
+    np.testing.assert_allclose(out[2], new[0] @ half @ odom[2], atol=1e-12)
+    assert np.degrees(rotation_angle((np.linalg.inv(new[0]) @ out[2])[:3, :3])) == pytest.approx(5.0)
+    # the nearest keyframe's rigid move would put frame 2 a full drift (10 degrees) or none away
+    assert not np.allclose(out[2], new[0] @ odom[2])
+    assert not np.allclose(out[2], new[1] @ np.linalg.inv(odom[4]) @ odom[2])
 
 
 def test_g2o_odometry_is_the_chain_of_consecutive_vertices_with_its_gaps_bridged():
