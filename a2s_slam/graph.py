@@ -765,16 +765,15 @@ def between_keyframes(T_odom: np.ndarray, keyframes, T_new_kf: np.ndarray) -> np
     """
     kf = np.asarray(keyframes, dtype=np.int64)
     inv_odom_kf = np.linalg.inv(T_odom[kf])
+    # Log F of each pair of consecutive keyframes a, a + 1
+    log_F = [gtsam.Pose3.Logmap(gtsam.Pose3(np.linalg.inv(T_new_kf[a]) @ T_new_kf[a + 1]
+                                            @ np.linalg.inv(inv_odom_kf[a] @ T_odom[kf[a + 1]])))
+             for a in range(len(kf) - 1)]
     out = np.empty_like(np.asarray(T_odom, dtype=np.float64))
     for n in range(len(T_odom)):
-        b = int(np.searchsorted(kf, n))  # the first keyframe at or after n
-        if b == 0 or b == len(kf) or kf[b] == n:
-            a, s = min(b, len(kf) - 1), 0.0
-        else:
-            a, s = b - 1, (n - kf[b - 1]) / (kf[b] - kf[b - 1])
+        a = max(int(np.searchsorted(kf, n, side="right")) - 1, 0)  # the last keyframe at or before n
         step = np.eye(4)
-        if s > 0:
-            F = np.linalg.inv(T_new_kf[a]) @ T_new_kf[b] @ np.linalg.inv(inv_odom_kf[a] @ T_odom[kf[b]])
-            step = gtsam.Pose3.Expmap(s * gtsam.Pose3.Logmap(gtsam.Pose3(F))).matrix()
+        if a + 1 < len(kf) and n > kf[a]:
+            step = gtsam.Pose3.Expmap((n - kf[a]) / (kf[a + 1] - kf[a]) * log_F[a]).matrix()
         out[n] = T_new_kf[a] @ step @ inv_odom_kf[a] @ T_odom[n]
     return out

@@ -26,7 +26,7 @@ from a2s_slam.errors import A2SError
 from a2s_slam.featuremetric import DenseFeatures, FeaturemetricConfig, cache_tag, dense_features, refine
 from a2s_slam.features import FeatureConfig, extract, from_npz, to_npz
 from a2s_slam.floor import FloorConfig, estimate_floor
-from a2s_slam.geometry import rotation_angle
+from a2s_slam.geometry import pose_difference, rotation_angle
 from a2s_slam.graph import Edge, GraphConfig, PoseGraph, between_keyframes
 from a2s_slam.localizer import LocalizerConfig
 from a2s_slam.log import log, progress
@@ -470,9 +470,8 @@ def localizer_report(tracks, seeds: Seeds, result, prior_ids: dict[int, int], co
                                    if keys else None}
         solved = [k for k in keys if k in result.poses]
         if solved:  # the localizer against the solution it seeded
-            E = [np.linalg.inv(result.poses[k]) @ seeds.prediction[k][0] for k in solved]
-            row["median_seed_error_m"] = float(np.median([np.linalg.norm(e[:3, 3]) for e in E]))
-            row["median_seed_error_deg"] = float(np.degrees(np.median([rotation_angle(e[:3, :3]) for e in E])))
+            errors = np.array([pose_difference(result.poses[k], seeds.prediction[k][0]) for k in solved])
+            row["median_seed_error_m"], row["median_seed_error_deg"] = map(float, np.median(errors, axis=0))
         videos[t.name] = row
     return {"enabled": True, "model": config.model, "priors": len(prior_ids), "priors_accepted": len(accepted),
             "videos": videos}

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from support import odometry_chain
 
-from a2s_slam.geometry import pose_from_quat_trans, rotation_angle
+from a2s_slam.geometry import pose_difference, pose_from_quat_trans
 from a2s_slam.graph import (
     Edge,
     GraphConfig,
@@ -297,7 +297,7 @@ def test_frames_between_keyframes_share_the_correction_of_the_odometry_in_propor
     np.testing.assert_allclose(F, drift, atol=1e-12)
     half = gtsam.Pose3.Expmap(0.5 * gtsam.Pose3.Logmap(gtsam.Pose3(drift))).matrix()
     np.testing.assert_allclose(out[2], new[0] @ half @ odom[2], atol=1e-12)
-    assert np.degrees(rotation_angle((np.linalg.inv(new[0]) @ out[2])[:3, :3])) == pytest.approx(5.0)
+    assert pose_difference(new[0], out[2])[1] == pytest.approx(5.0)
     # the nearest keyframe's rigid move would put frame 2 a full drift (10 degrees) or none away
     assert not np.allclose(out[2], new[0] @ odom[2])
     assert not np.allclose(out[2], new[1] @ np.linalg.inv(odom[4]) @ odom[2])
