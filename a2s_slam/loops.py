@@ -71,6 +71,11 @@ class LoopConfig(StrictModel):
     placement_tolerance_m: float = 0.15  # its keyframes' centre within this of each other ...
     placement_tolerance_deg: float = 5.0  # ... and its orientation within this
     min_placement_support: int = 2  # loops that must agree; fewer: the video stays unregistered
+    # ... and they must see the video from two viewpoints at least this far apart or turned this far from
+    # each other: one view, however often revisited, is one piece of evidence, and a look-alike room (the
+    # same wallpaper and rug) can match it (bench_robustness.py: 5 agreeing loops from keyframes within 4 cm)
+    placement_baseline_m: float = 0.3
+    placement_turn_deg: float = 30.0
 
 
 @dataclass

@@ -276,7 +276,8 @@ def verification_hash(config: RegisterConfig) -> str:
     from depth (``frame_points``). The features have their own hash in the cache's name."""
     choosing = {"proposer_stride", "retrieval_top_k", "retrieval_top_k_same_video", "min_similarity",
                 "proximity_radius", "proximity_angle_deg", "proximity_top_k", "min_frame_gap",
-                "placement_tolerance_m", "placement_tolerance_deg", "min_placement_support"}
+                "placement_tolerance_m", "placement_tolerance_deg", "min_placement_support", "placement_baseline_m",
+                "placement_turn_deg"}
     keys = {"loops": config.loops.model_dump(exclude=choosing),
             "clouds": config.odometry.model_dump(include={"target_points", "min_range", "max_range"})}
     return hashlib.sha256(json.dumps(keys, sort_keys=True).encode()).hexdigest()[:16]
@@ -376,18 +377,18 @@ def initial_placement(tracks: list[Track], checks: list[Verification], config: L
         for t in tracks[1:]:
             if t.name in placed:
                 continue
-            hyps = []  # (check index, T_world_odom of video t)
+            hyps = []  # (check index, T_world_odom of video t, the loop's keyframe of t)
             for i in links:
                 c = checks[i]
                 for src, dst, T_src_dst in ((c.a, c.b, c.T_ab), (c.b, c.a, np.linalg.inv(c.T_ab))):
                     if track_of[dst] is t and track_of[src].name in placed:
                         hyps.append((i, T_world[src] @ T_src_dst
-                                     @ np.linalg.inv(t.odometry.T_odom_cam[dst % KEY_STRIDE])))
+                                     @ np.linalg.inv(t.odometry.T_odom_cam[dst % KEY_STRIDE]), dst % KEY_STRIDE))
             if not hyps:
                 if any(t in (track_of[checks[i].a], track_of[checks[i].b]) for i in links):
                     notes[t.name] = "its verified loops are only with videos that could not be placed"
                 continue
-            agree = _agreeing(t, [H for _, H in hyps], config)
+            agree = _agreeing(t, [H for _, H, _ in hyps], config)
             if len(hyps) < config.min_placement_support:
                 notes[t.name] = (f"only {len(hyps)} verified loop(s) with placed videos; "
                                  f"{config.min_placement_support} that agree are needed")
@@ -396,14 +397,28 @@ def initial_placement(tracks: list[Track], checks: list[Verification], config: L
                 notes[t.name] = (f"its {len(hyps)} verified loops with placed videos disagree on where it is "
                                  f"(at most {len(agree)} agree; {config.min_placement_support} needed)")
                 continue
+            moved, turned = _viewpoint_spread([t.odometry.T_odom_cam[hyps[k][2]] for k in agree])
+            if config.min_placement_support > 1 and moved < config.placement_baseline_m \
+                    and turned < config.placement_turn_deg:  # (a single loop may place a video: one view is enough)
+                notes[t.name] = (f"its {len(agree)} agreeing loops all see it from one viewpoint (within {moved:.2f} m "
+                                 f"and {turned:.0f} deg; {config.placement_baseline_m:g} m or "
+                                 f"{config.placement_turn_deg:g} deg needed): one view can match a look-alike room")
+                continue
             T_world_odom = hyps[agree[0]][1]
             for kf in t.keyframes:
                 T_world[kf.key] = T_world_odom @ t.odometry.T_odom_cam[kf.index]
-            inconsistent |= {i for k, (i, _) in enumerate(hyps) if k not in agree}
+            inconsistent |= {i for k, (i, _, _) in enumerate(hyps) if k not in agree}
             notes.pop(t.name, None)
             placed.add(t.name)
             progress_made = True
     return Placement(T_world, inconsistent, notes)
+
+
+def _viewpoint_spread(views: list[np.ndarray]) -> tuple[float, float]:
+    """How far apart (m) and how far turned from each other (deg) the poses are at most (a video's own,
+    T_odom_cam): independent views, or one view revisited."""
+    pairs = [pose_difference(Ta, Tb) for k, Ta in enumerate(views) for Tb in views[k + 1:]] or [(0.0, 0.0)]
+    return max(p[0] for p in pairs), max(p[1] for p in pairs)
 
 
 def _agreeing(t: Track, hyps: list[np.ndarray], config: LoopConfig) -> list[int]:

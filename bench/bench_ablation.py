@@ -59,6 +59,14 @@ def prepare(dataset: str, work: Path, rgb_focal: float | None) -> tuple[Workspac
     return ws, folders[0].name, reference
 
 
+def run_variant(ws: Workspace, name: str, overrides: list[str], walkthrough: str) -> tuple[dict, float]:
+    """Register ``ws`` as variant ``name`` of VARIANTS on top of ``overrides``: (report, seconds)."""
+    config = load_config(RegisterConfig, None, overrides + VARIANTS[name] + [f"walkthrough={walkthrough}"])
+    t = time.perf_counter()
+    report = register(ws, config)
+    return report, time.perf_counter() - t
+
+
 def reuse(dataset: str, work: Path) -> tuple[Workspace, str, Path | None]:
     ws = Workspace(work / "ws")
     return ws, ws.videos()[0], None if dataset == "7scenes" else work / "captures"
@@ -84,10 +92,7 @@ def main() -> None:
     focal = float(ws.video(walkthrough).frames[0].meta.K_rgb[0, 0]) if args.dataset == "7scenes" else None
     out = {"dataset": args.dataset, "overrides": args.overrides, "rgb_focal": focal, "variants": {}}
     for name in args.variants.split(","):
-        config = load_config(RegisterConfig, None, args.overrides + VARIANTS[name] + [f"walkthrough={walkthrough}"])
-        t = time.perf_counter()
-        report = register(ws, config)
-        seconds = time.perf_counter() - t
+        report, seconds = run_variant(ws, name, args.overrides, walkthrough)
         errors = registration_errors(ws, reference)
         placed = {n: v for n, v in errors["videos"].items() if n != walkthrough and "translation_m" in v}
         row = {"set": VARIANTS[name], "ate_rmse_m": errors["ate_rmse_m"],

@@ -61,6 +61,8 @@ loops:
   placement_tolerance_m: 0.15
   placement_tolerance_deg: 5.0
   min_placement_support: 2
+  placement_baseline_m: 0.3
+  placement_turn_deg: 30.0
 featuremetric:
   enabled: false
   width: 640

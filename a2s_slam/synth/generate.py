@@ -80,11 +80,13 @@ def generate(preset: Preset, out: Path, seed: int = 0, progress: bool = False, o
     return world
 
 
-def write_video(v: VideoPlan, layout, body, preset: Preset, K_rgb, K_depth, seed: int, out: Path, bar):
-    """Simulate, render and write one video (under a temporary name, renamed when complete)."""
-    scene = Scene.build(layout, body)
+def write_video(v: VideoPlan, layout, body, preset: Preset, K_rgb, K_depth, seed: int, out: Path, bar,
+                light: home.Lighting | None = None, room_seed: int = home.ROOM_SEED):
+    """Simulate, render and write one video (under a temporary name, renamed when complete); its light is
+    drawn from the seed unless given."""
+    scene = Scene.build(layout, body, room_seed)
     track = simulate(v, scene, body, preset.fps, rng_for(seed, 2, v.index))
-    light = home.sample_lighting(rng_for(seed, 3, v.index))
+    light = light or home.sample_lighting(rng_for(seed, 3, v.index))
     tmp = out / f".tmp_{v.name}"
     shutil.rmtree(tmp, ignore_errors=True)
     labels = render_frames(v, track, scene, body, preset, K_rgb, K_depth, light, rng_for(seed, 4, v.index), tmp, bar)
@@ -105,11 +107,11 @@ class Scene:
     places: np.ndarray
 
     @classmethod
-    def build(cls, layout, body) -> "Scene":
+    def build(cls, layout, body, room_seed: int = home.ROOM_SEED) -> "Scene":
         grid = home.occupancy_grid(layout)
         free_agent = home.inflate(grid, body.radius)
-        return cls(layout, home.home_primitives(layout), grid, free_agent, home.inflate(grid, observer.RADIUS),
-                   home.places(layout, free_agent, grid))
+        return cls(layout, home.home_primitives(layout, room_seed), grid, free_agent,
+                   home.inflate(grid, observer.RADIUS), home.places(layout, free_agent, grid))
 
 
 def start_agent_video(scene: Scene, body, rng: np.random.Generator, dt: float):

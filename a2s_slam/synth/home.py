@@ -123,9 +123,13 @@ def object_names(layout: list[Furniture]) -> list[str]:
     return ["room", "agent"] + [f.name for f in layout]
 
 
-def home_primitives(layout: list[Furniture]) -> list[Primitive]:
-    """The room and every furniture part as primitives in the world frame."""
-    room = Primitive("room", pose(t=ROOM / 2), ROOM / 2, 0, pattern="room", seed=7)
+ROOM_SEED = 7  # the texture of the home's walls, floor and ceiling
+
+
+def home_primitives(layout: list[Furniture], room_seed: int = ROOM_SEED) -> list[Primitive]:
+    """The room (its walls', floor's and ceiling's texture drawn from ``room_seed``) and every furniture
+    part as primitives in the world frame."""
+    room = Primitive("room", pose(t=ROOM / 2), ROOM / 2, 0, pattern="room", seed=room_seed)
     prims = [room]
     for i, f in enumerate(layout):
         T = f.T_world

@@ -26,6 +26,11 @@ def _kitchen(tmp_path, name, frames):
     return out
 
 
+# day2's loops with walk all come from its first keyframe: one viewpoint, which by default does not place a
+# video (test_register_states.py); these 2-s clips let one view place it, as a user may for short clips
+WALK = {"walkthrough": "walk", "loops": {"placement_baseline_m": 0.0}}
+
+
 @pytest.fixture(scope="module")
 def registered(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("register")
@@ -39,7 +44,7 @@ def registered(tmp_path_factory):
     (dance / "metadata").symlink_to(src / "metadata")
     link_slice([src / "rgbd" / f"{n}{k}" for n in range(0, 90) for k in (".jpg", ".depth", ".conf")], dance / "rgbd")
     ingest(ws, open_capture(dance), "office", IngestConfig())
-    report = register(ws, RegisterConfig(walkthrough="walk"))
+    report = register(ws, RegisterConfig(**WALK))
     return ws, report
 
 
@@ -97,7 +102,7 @@ def test_report_and_outputs(registered):
 def test_second_session_reuses_everything_and_agrees(registered):
     ws, report = registered
     first = load_registration(ws)
-    again = register(ws, RegisterConfig(walkthrough="walk"))
+    again = register(ws, RegisterConfig(**WALK))
     assert again["timings_s"]["odometry"] < 0.5 * report["timings_s"]["odometry"]  # cached, not recomputed
     for name in ("walk", "day2"):
         np.testing.assert_allclose(load_registration(ws)[name].T_world_cam, first[name].T_world_cam, atol=1e-6)
@@ -153,7 +158,7 @@ def test_adding_a_video_later_equals_registering_all_at_once(registered, tmp_pat
         source = ws.path.parent / name
         shutil.copytree(Path(batch_ws.video_row(name, "complete")["source"]), source, symlinks=True)
         ingest(ws, open_capture(source), name, IngestConfig())
-        first_session = register(ws, RegisterConfig(walkthrough="walk"))
+        first_session = register(ws, RegisterConfig(**WALK))
     assert set(first_session["videos"]) == {"walk", "day2", "office"}
     batch, incremental = load_registration(batch_ws), load_registration(ws)
     for name in ("walk", "day2"):
@@ -198,7 +203,7 @@ def test_a_false_loop_in_the_pipeline_is_rejected_and_reported(registered, tmp_p
                                                             {"injected": True})]
 
     monkeypatch.setattr(pipeline, "verify_pairs", verify_with_a_false_loop)
-    report = register(ws, RegisterConfig(walkthrough="walk"))
+    report = register(ws, RegisterConfig(**WALK))
     injected = [lp for lp in report["loops"] if lp.get("injected")]
     assert len(injected) == 1 and not injected[0]["accepted"]
     assert injected[0]["residual_m"] > 0.5
@@ -219,11 +224,14 @@ def test_settings_that_only_place_videos_reuse_the_verdicts(registered, tmp_path
         raise AssertionError("a pair was verified again")
 
     monkeypatch.setattr(pipeline, "verify", no_verification)
-    config = RegisterConfig(walkthrough="walk")
+    config = RegisterConfig(**WALK)
     config.loops.placement_tolerance_m = 0.2
     config.loops.min_placement_support = 1
     assert pipeline.verification_hash(config) == pipeline.verification_hash(RegisterConfig())
     register(ws, config)  # every verdict from the cache
+    report = register(ws, RegisterConfig(walkthrough="walk"))  # the default: day2's one view does not place it
+    assert report["videos"]["day2"]["state"] == "unregistered"
+    assert report["videos"]["day2"]["reason"].startswith("its 2 agreeing loops all see it from one viewpoint")
     config.loops.min_icp_fitness = 0.6  # a verification setting: a new verdict cache
     assert pipeline.verification_hash(config) != pipeline.verification_hash(RegisterConfig())
     clouds = RegisterConfig()
@@ -267,7 +275,7 @@ def test_featuremetric_switch_adds_one_edge_per_icp_loop(registered, tmp_path, m
     shutil.copytree(batch_ws.path, tmp_path / "ws")
     ws = Workspace(tmp_path / "ws")
     monkeypatch.setattr(pipeline, "verify", lambda *a, **k: pytest.fail("a pair was verified again"))
-    config = RegisterConfig(walkthrough="walk")
+    config = RegisterConfig(**WALK)
     config.featuremetric.enabled = True
     report = register(ws, config)
     icp_edges = len(batch["loops"]) - batch["edges"]["inconsistent_loops"]
@@ -301,7 +309,7 @@ def test_localizer_switch_adds_one_prior_per_seeded_keyframe(registered, tmp_pat
     batch_ws, batch = registered
     shutil.copytree(batch_ws.path, tmp_path / "ws")
     ws = Workspace(tmp_path / "ws")
-    config = RegisterConfig(walkthrough="walk")
+    config = RegisterConfig(**WALK)
     # the pose-regression head always answers (the coordinates head may find too few PnP inliers on
     # a localizer this small), so every keyframe of day2 is seeded
     config.localizer = config.localizer.model_copy(update={"enabled": True, "model": "absolute", "width": 128,

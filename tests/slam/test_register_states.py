@@ -72,6 +72,23 @@ def test_one_verified_loop_is_too_few_to_place_a_video_not_a_disagreement():
     assert placement.notes["B"].startswith("only 1 verified loop(s)") and "disagree" not in placement.notes["B"]
 
 
+def test_agreeing_loops_from_one_viewpoint_do_not_place_a_video_two_viewpoints_do():
+    """A's keyframes 0 and 1 both see B's keyframe 0 (one view of B, as a look-alike room can match it):
+    B stays unplaced and is told why. Loops to B's keyframes 0 and 2 (0.4 m apart on B's track) place
+    it, and so does one view where a single loop may place a video."""
+    A, B = _track("A", 0, 3), _track("B", 1, 3)
+    k = KEY_STRIDE
+    one_view = [_loop(0, k), Verification(1, k, True, "", np.linalg.inv(A.odometry.T_odom_cam[1]), np.eye(6))]
+    placement = initial_placement([A, B], one_view, LoopConfig())
+    assert k not in placement.T_world
+    assert placement.notes["B"] == ("its 2 agreeing loops all see it from one viewpoint (within 0.00 m and 0 deg; "
+                                    "0.3 m or 30 deg needed): one view can match a look-alike room")
+    two_views = [_loop(0, k), Verification(2, k + 2, True, "", np.eye(4), np.eye(6))]
+    assert k in initial_placement([A, B], two_views, LoopConfig()).T_world
+    assert k in initial_placement([A, B], one_view, LoopConfig(placement_baseline_m=0.0)).T_world
+    assert k in initial_placement([A, B], one_view[:1], LoopConfig(min_placement_support=1)).T_world
+
+
 def test_verdicts_reached_before_an_interrupt_are_kept(tmp_path, monkeypatch):
     """Ctrl-C during verification keeps every verdict reached (they were saved only once a minute)."""
     calls = []
