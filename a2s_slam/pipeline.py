@@ -397,7 +397,8 @@ def initial_placement(tracks: list[Track], checks: list[Verification], config: L
                 notes[t.name] = (f"its {len(hyps)} verified loops with placed videos disagree on where it is "
                                  f"(at most {len(agree)} agree; {config.min_placement_support} needed)")
                 continue
-            moved, turned = _viewpoint_spread([t.odometry.T_odom_cam[hyps[k][2]] for k in agree])
+            views = [t.odometry.T_odom_cam[i] for i in sorted({hyps[k][2] for k in agree})]
+            moved, turned = _viewpoint_spread(views, config)
             if config.min_placement_support > 1 and moved < config.placement_baseline_m \
                     and turned < config.placement_turn_deg:  # (a single loop may place a video: one view is enough)
                 notes[t.name] = (f"its {len(agree)} agreeing loops all see it from one viewpoint (within {moved:.2f} m "
@@ -414,11 +415,17 @@ def initial_placement(tracks: list[Track], checks: list[Verification], config: L
     return Placement(T_world, inconsistent, notes)
 
 
-def _viewpoint_spread(views: list[np.ndarray]) -> tuple[float, float]:
+def _viewpoint_spread(views: list[np.ndarray], config: LoopConfig) -> tuple[float, float]:
     """How far apart (m) and how far turned from each other (deg) the poses are at most (a video's own,
-    T_odom_cam): independent views, or one view revisited."""
-    pairs = [pose_difference(Ta, Tb) for k, Ta in enumerate(views) for Tb in views[k + 1:]] or [(0.0, 0.0)]
-    return max(p[0] for p in pairs), max(p[1] for p in pairs)
+    T_odom_cam): independent views, or one view revisited. Stops at the first pair past either bound."""
+    moved = turned = 0.0
+    for k, Ta in enumerate(views):
+        for Tb in views[k + 1:]:
+            m, d = pose_difference(Ta, Tb)
+            moved, turned = max(moved, m), max(turned, d)
+            if moved >= config.placement_baseline_m or turned >= config.placement_turn_deg:
+                return moved, turned
+    return moved, turned
 
 
 def _agreeing(t: Track, hyps: list[np.ndarray], config: LoopConfig) -> list[int]:
