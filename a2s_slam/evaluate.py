@@ -67,10 +67,10 @@ def _reference_from_folder(video, name: str, folder: Path) -> np.ndarray:
     return out
 
 
-def registration_errors(ws: Workspace, folder: Path | None = None) -> dict:
-    """ATE RMSE (m) over every registered frame with a reference, after one alignment for all videos,
-    and each video's mean translation (m) and rotation (deg) error."""
-    regs = load_registration(ws)
+def registration_errors(ws: Workspace, folder: Path | None = None, videos: list[str] | None = None) -> dict:
+    """ATE RMSE (m) over every registered frame with a reference, after one alignment for all videos
+    (or only those named in ``videos``), and each video's mean translation (m) and rotation (deg) error."""
+    regs = {n: r for n, r in load_registration(ws).items() if videos is None or n in videos}
     est, ref, owner = [], [], []
     for name, reg in regs.items():
         if reg.state != "registered":

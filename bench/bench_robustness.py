@@ -38,8 +38,7 @@ from bench_ablation import VARIANTS, run_variant  # noqa: E402
 from a2s_slam.capture import open_capture  # noqa: E402
 from a2s_slam.capture.ingest import IngestConfig, ingest  # noqa: E402
 from a2s_slam.capture.workspace import Workspace  # noqa: E402
-from a2s_slam.evaluate import align, reference_poses  # noqa: E402
-from a2s_slam.geometry import rotation_angle  # noqa: E402
+from a2s_slam.evaluate import registration_errors  # noqa: E402
 from a2s_slam.log import setup_logging  # noqa: E402
 from a2s_slam.registration_store import load_registration  # noqa: E402
 from a2s_slam.synth import home  # noqa: E402
@@ -86,20 +85,11 @@ def scene_facts(captures: Path) -> dict:
 
 
 def night_errors(ws: Workspace, captures: Path) -> dict | None:
-    """The night video's mean rotation (deg) and translation (m) error after one rigid alignment of it
-    and the walkthrough to the truth (the other room is left out, whatever its state), or None."""
-    regs = load_registration(ws)
-    if regs[NIGHT].state != "registered":
+    """The walkthrough's and the night video's mean rotation (deg) and translation (m) errors after one
+    rigid alignment of the two to the truth (the other room is left out, whatever its state), or None."""
+    if load_registration(ws)[NIGHT].state != "registered":
         return None
-    names = [WALKTHROUGH, NIGHT]
-    est = np.concatenate([regs[n].T_world_cam for n in names])
-    ref = np.concatenate([reference_poses(ws, n, captures) for n in names])
-    owner = np.repeat(names, [len(regs[n].T_world_cam) for n in names])
-    aligned = np.einsum("ij,njk->nik", align(est, ref), est)
-    trans = np.linalg.norm(aligned[:, :3, 3] - ref[:, :3, 3], axis=1)
-    rot = np.degrees([rotation_angle(a[:3, :3].T @ r[:3, :3]) for a, r in zip(aligned, ref)])
-    return {n: {"translation_m": float(trans[owner == n].mean()), "rotation_deg": float(rot[owner == n].mean())}
-            for n in names}
+    return registration_errors(ws, captures, [WALKTHROUGH, NIGHT])["videos"]
 
 
 def main() -> None:
