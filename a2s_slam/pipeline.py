@@ -382,8 +382,8 @@ def initial_placement(tracks: list[Track], checks: list[Verification], config: L
                 c = checks[i]
                 for src, dst, T_src_dst in ((c.a, c.b, c.T_ab), (c.b, c.a, np.linalg.inv(c.T_ab))):
                     if track_of[dst] is t and track_of[src].name in placed:
-                        hyps.append((i, T_world[src] @ T_src_dst
-                                     @ np.linalg.inv(t.odometry.T_odom_cam[dst % KEY_STRIDE]), dst % KEY_STRIDE))
+                        j = dst % KEY_STRIDE
+                        hyps.append((i, T_world[src] @ T_src_dst @ np.linalg.inv(t.odometry.T_odom_cam[j]), j))
             if not hyps:
                 if any(t in (track_of[checks[i].a], track_of[checks[i].b]) for i in links):
                     notes[t.name] = "its verified loops are only with videos that could not be placed"
