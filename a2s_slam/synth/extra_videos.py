@@ -12,7 +12,7 @@ from pathlib import Path
 
 from a2s_slam.synth import agent as agent_mod
 from a2s_slam.synth import home
-from a2s_slam.synth.generate import VideoPlan, _Progress, intrinsics, write_video
+from a2s_slam.synth.generate import Progress, VideoPlan, intrinsics, write_video
 from a2s_slam.synth.presets import Preset
 
 OTHER_ROOM_SEED = 8  # walls, floor and ceiling of the other room (the home's: home.ROOM_SEED)
@@ -33,7 +33,7 @@ def moved(layout: list[home.Furniture], name: str, dx: float, dy: float, dyaw: f
         raise KeyError(f"no object {name!r} in the layout; it has {[f.name for f in layout]}")
     f = layout[i]
     out = layout[:i] + [replace(f, x=f.x + dx, y=f.y + dy, yaw=f.yaw + dyaw)] + layout[i + 1:]
-    if not (home._fits(out, i) and home._connected(out)):
+    if not (home.fits(out, i) and home.connected(out)):
         raise ValueError(f"{name} moved by ({dx}, {dy}) m and {dyaw} rad overlaps something or blocks a place")
     return out
 
@@ -54,7 +54,7 @@ def other_room(layout: list[home.Furniture]) -> list[home.Furniture]:
         parts = tuple(replace(p, centre=(-p.centre[0], *p.centre[1:]), albedo=_recolour(p.albedo)) for p in f.parts)
         spot = None if f.spot is None else (-f.spot[0], f.spot[1])
         out.append(replace(f, x=float(home.ROOM[0] - f.x), yaw=-f.yaw, parts=parts, spot=spot))
-    if not home._connected(out):
+    if not home.connected(out):
         raise ValueError("the mirrored layout blocks a place")
     return out
 
@@ -68,7 +68,7 @@ def write_extra_video(out: Path, preset: Preset, seed: int, name: str, index: in
     K_rgb, K_depth = intrinsics(preset)
     plan = VideoPlan(name, day, False, preset.frames, index)
     Path(out).mkdir(parents=True, exist_ok=True)
-    with _Progress(progress, preset.frames) as bar:
+    with Progress(progress, preset.frames) as bar:
         write_video(plan, layout, agent_mod.make_body(preset.agent), preset, K_rgb, K_depth, seed, Path(out), bar,
                     light, room_seed)
     return Path(out) / name

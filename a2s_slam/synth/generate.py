@@ -71,7 +71,7 @@ def generate(preset: Preset, out: Path, seed: int = 0, progress: bool = False, o
     body = agent_mod.make_body(preset.agent)  # 3. the agent's body
     videos = plan_videos(preset)  # 4. which videos on which day
     K_rgb, K_depth = intrinsics(preset)
-    with _Progress(progress, preset.total_frames) as bar:
+    with Progress(progress, preset.total_frames) as bar:
         for v in videos:
             if only is None or v.name in only:
                 write_video(v, layouts[v.day], body, preset, K_rgb, K_depth, seed, out, bar)  # 5. each video
@@ -235,7 +235,7 @@ def _write_atomic(path: Path, data: bytes):
     os.replace(tmp, path)
 
 
-class _Progress:
+class Progress:
     """A rich progress bar per video (or nothing)."""
 
     def __init__(self, enabled: bool, total: int):

@@ -235,13 +235,13 @@ def day_layout(base: list[Furniture], day: int, rng: np.random.Generator, tries:
             moved = replace(f, x=f.x + rng.uniform(-0.6, 0.6), y=f.y + rng.uniform(-0.6, 0.6),
                             yaw=f.yaw + rng.uniform(-0.8, 0.8))
             trial = layout[:i] + [moved] + layout[i + 1:]
-            if _fits(trial, i) and _connected(trial):
+            if fits(trial, i) and connected(trial):
                 layout = trial
                 break
     return layout
 
 
-def _fits(layout: list[Furniture], i: int) -> bool:
+def fits(layout: list[Furniture], i: int) -> bool:
     """Object i lies inside the room, 1.5 cells clear of the walls and of every other obstacle."""
     mine = occupancy_grid([layout[i]]).occupied
     walls = occupancy_grid([])
@@ -256,7 +256,7 @@ def spot_positions(layout: list[Furniture]) -> np.ndarray:
     return np.array([(by_name[n].T_world @ np.array([*by_name[n].spot, 0.0, 1.0]))[:2] for n in PLACES])
 
 
-def _connected(layout: list[Furniture], radius: float = 0.25) -> bool:
+def connected(layout: list[Furniture], radius: float = 0.25) -> bool:
     """Every place of interest free near its spot and reachable from the others for a disc of ``radius``."""
     grid = occupancy_grid(layout, 0.05)
     free = inflate(grid, radius)
