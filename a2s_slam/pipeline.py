@@ -398,9 +398,10 @@ def initial_placement(tracks: list[Track], checks: list[Verification], config: L
                                  f"(at most {len(agree)} agree; {config.min_placement_support} needed)")
                 continue
             views = [t.odometry.T_odom_cam[i] for i in sorted({hyps[k][2] for k in agree})]
-            moved, turned = _viewpoint_spread(views, config)
-            if config.min_placement_support > 1 and moved < config.placement_baseline_m \
-                    and turned < config.placement_turn_deg:  # (a single loop may place a video: one view is enough)
+            # one view is one piece of evidence (where a single loop may place a video, one view is enough)
+            spread = _one_viewpoint(views, config) if config.min_placement_support > 1 else None
+            if spread is not None:
+                moved, turned = spread
                 notes[t.name] = (f"its {len(agree)} agreeing loops all see it from one viewpoint (within {moved:.2f} m "
                                  f"and {turned:.0f} deg; {config.placement_baseline_m:g} m or "
                                  f"{config.placement_turn_deg:g} deg needed): one view can match a look-alike room")
@@ -415,17 +416,21 @@ def initial_placement(tracks: list[Track], checks: list[Verification], config: L
     return Placement(T_world, inconsistent, notes)
 
 
-def _viewpoint_spread(views: list[np.ndarray], config: LoopConfig) -> tuple[float, float]:
-    """How far apart (m) and how far turned from each other (deg) the poses are at most (a video's own,
-    T_odom_cam): independent views, or one view revisited. Stops at the first pair past either bound."""
+def _one_viewpoint(views: list[np.ndarray], config: LoopConfig) -> tuple[float, float] | None:
+    """How far apart (m) and how far turned from each other (deg) the poses (a video's own, T_odom_cam) are
+    at most, when that is within both viewpoint bounds: one view revisited. None at the first pair past
+    either bound: independent views."""
+    def within(m: float, d: float) -> bool:
+        return m < config.placement_baseline_m and d < config.placement_turn_deg
+
     moved = turned = 0.0
     for k, Ta in enumerate(views):
         for Tb in views[k + 1:]:
             m, d = pose_difference(Ta, Tb)
             moved, turned = max(moved, m), max(turned, d)
-            if moved >= config.placement_baseline_m or turned >= config.placement_turn_deg:
-                return moved, turned
-    return moved, turned
+            if not within(moved, turned):
+                return None
+    return (moved, turned) if within(moved, turned) else None
 
 
 def _agreeing(t: Track, hyps: list[np.ndarray], config: LoopConfig) -> list[int]:
