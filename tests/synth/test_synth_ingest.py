@@ -1,15 +1,10 @@
 """The written captures ingest through the Record3D adapter with poses equal to the ground truth."""
 
 import numpy as np
-import pytest
 from PIL import Image
 from synth_oracle import load_gt
 
-try:
-    from a2s_slam.capture import open_capture
-except ImportError as e:  # the foundation's adapters are built alongside; never skip once they exist
-    pytest.skip(f"a2s_slam.capture is not importable yet ({e})", allow_module_level=True)
-
+from a2s_slam.capture import open_capture
 from a2s_slam.synth.generate import generate
 from a2s_slam.synth.presets import get_preset
 
