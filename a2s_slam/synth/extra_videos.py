@@ -31,9 +31,8 @@ def moved(layout: list[home.Furniture], name: str, dx: float, dy: float, dyaw: f
     i = next((k for k, f in enumerate(layout) if f.name == name), None)
     if i is None:
         raise KeyError(f"no object {name!r} in the layout; it has {[f.name for f in layout]}")
-    f = layout[i]
-    out = layout[:i] + [replace(f, x=f.x + dx, y=f.y + dy, yaw=f.yaw + dyaw)] + layout[i + 1:]
-    if not (home.fits(out, i) and home.connected(out)):
+    out = home.move(layout, i, dx, dy, dyaw)
+    if out is None:
         raise ValueError(f"{name} moved by ({dx}, {dy}) m and {dyaw} rad overlaps something or blocks a place")
     return out
 

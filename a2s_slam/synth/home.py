@@ -232,13 +232,19 @@ def day_layout(base: list[Furniture], day: int, rng: np.random.Generator, tries:
         if not f.movable or rng.random() > 0.7:
             continue
         for _ in range(tries):
-            moved = replace(f, x=f.x + rng.uniform(-0.6, 0.6), y=f.y + rng.uniform(-0.6, 0.6),
-                            yaw=f.yaw + rng.uniform(-0.8, 0.8))
-            trial = layout[:i] + [moved] + layout[i + 1:]
-            if fits(trial, i) and connected(trial):
+            trial = move(layout, i, rng.uniform(-0.6, 0.6), rng.uniform(-0.6, 0.6), rng.uniform(-0.8, 0.8))
+            if trial is not None:
                 layout = trial
                 break
     return layout
+
+
+def move(layout: list[Furniture], i: int, dx: float, dy: float, dyaw: float) -> list[Furniture] | None:
+    """``layout`` with object i moved by (dx, dy) metres and turned by dyaw radians, or None where it would
+    overlap something or leave a place unreachable."""
+    f = layout[i]
+    out = layout[:i] + [replace(f, x=f.x + dx, y=f.y + dy, yaw=f.yaw + dyaw)] + layout[i + 1:]
+    return out if fits(out, i) and connected(out) else None
 
 
 def fits(layout: list[Furniture], i: int) -> bool:
