@@ -40,7 +40,6 @@ from a2s_slam.capture.ingest import IngestConfig, ingest  # noqa: E402
 from a2s_slam.capture.workspace import Workspace  # noqa: E402
 from a2s_slam.evaluate import registration_errors  # noqa: E402
 from a2s_slam.log import setup_logging  # noqa: E402
-from a2s_slam.registration_store import load_registration  # noqa: E402
 from a2s_slam.synth import home  # noqa: E402
 from a2s_slam.synth.extra_videos import OTHER_ROOM_SEED, moved, night_light, other_room, write_extra_video  # noqa: E402
 from a2s_slam.synth.generate import generate  # noqa: E402
@@ -84,14 +83,6 @@ def scene_facts(captures: Path) -> dict:
                 share[share >= 0.01].mean()) if (share >= 0.01).any() else 0.0}
 
 
-def night_errors(ws: Workspace, captures: Path) -> dict | None:
-    """The walkthrough's and the night video's mean rotation (deg) and translation (m) errors after one
-    rigid alignment of the two to the truth (the other room is left out, whatever its state), or None."""
-    if load_registration(ws)[NIGHT].state != "registered":
-        return None
-    return registration_errors(ws, captures, [WALKTHROUGH, NIGHT])["videos"]
-
-
 def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--variants", default="full,icp-only")
@@ -107,8 +98,11 @@ def main() -> None:
     path = ROOT / "bench" / "results" / f"robustness{'-' + args.tag if args.tag else ''}.json"
     for name in args.variants.split(","):
         report, seconds = run_variant(ws, name, args.overrides, WALKTHROUGH)
-        errors = night_errors(ws, captures)
         videos = report["videos"]
+        # the walkthrough's and the night video's errors after one rigid alignment of the two to the truth
+        # (the other room left out, whatever its state)
+        errors = registration_errors(ws, captures, [WALKTHROUGH, NIGHT])["videos"] \
+            if videos[NIGHT]["state"] == "registered" else None
         night_ok = errors is not None and errors[NIGHT]["rotation_deg"] <= 1.0 \
             and errors[NIGHT]["translation_m"] <= 0.03
         row = {"set": VARIANTS[name], "videos": videos, "errors": errors, "edges": report["edges"],
