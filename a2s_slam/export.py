@@ -130,34 +130,29 @@ def export_g2o(ws: Workspace, out_dir: Path) -> str:
                            f"run a2s-register --workspace {ws.path} again")
     dst = out_dir / "graph.g2o"
     atomic_write(dst, graph.read_bytes())
-    n_vertices, n_edges, n_priors = check_g2o(dst)
+    n_vertices, n_edges, priors = check_g2o(dst)
     key_map = {str(i): {"video": v, "frame": k, "timestamp": videos[v].frames[k].meta.timestamp,
                         "registered": v in registered} for i, (v, k) in sorted(keys.items())}
     atomic_write(out_dir / "graph_keys.json", json.dumps(key_map, indent=2).encode())
-    kinds = ", ".join(f"{n} {kind}" for kind, n in sorted(prior_kinds(dst).items()))
-    priors = (f", {n_priors} priors as EDGE_SE3_PRIOR ({kinds}), which gtsam.readG2o skips "
-              "(a2s_slam.graph.PoseGraph.from_g2o reads them)") if n_priors else ""
-    return (f"pose graph ({n_vertices} vertices, {n_edges} edges{priors}) to {dst} and its vertex map to "
+    kinds = ", ".join(f"{n} {kind}" for kind, n in sorted(priors.items()))
+    about = (f", {sum(priors.values())} priors as EDGE_SE3_PRIOR ({kinds}), which gtsam.readG2o skips "
+             "(a2s_slam.graph.PoseGraph.from_g2o reads them)") if priors else ""
+    return (f"pose graph ({n_vertices} vertices, {n_edges} edges{about}) to {dst} and its vertex map to "
             "graph_keys.json")
 
 
-def prior_kinds(path: Path) -> dict[str, int]:
-    """How many EDGE_SE3_PRIOR lines of ``path`` are of each kind (the ``# a2s kind=`` line before each:
-    the gauge ``anchor``, ``localizer`` priors; ``?`` where a file has no such line)."""
-    lines = path.read_text().splitlines()
-    return dict(Counter(prev.split("kind=", 1)[1].split()[0] if prev.startswith("# a2s kind=") else "?"
-                        for prev, line in zip([""] + lines, lines) if line.startswith("EDGE_SE3_PRIOR ")))
-
-
-def check_g2o(path: Path) -> tuple[int, int, int]:
-    """Read ``path`` with gtsam.readG2o (3-D); it must hold every VERTEX_SE3:QUAT and EDGE_SE3:QUAT line
-    (its reader skips EDGE_SE3_PRIOR lines: they are counted apart). Returns the three counts."""
+def check_g2o(path: Path) -> tuple[int, int, dict[str, int]]:
+    """Read ``path`` with gtsam.readG2o (3-D); it must hold every VERTEX_SE3:QUAT and EDGE_SE3:QUAT line.
+    Its reader skips EDGE_SE3_PRIOR lines, so they are counted apart, by kind (the ``# a2s kind=`` line
+    before each: the gauge ``anchor``, ``localizer`` priors; ``?`` where a file has no such line).
+    Returns (vertices, edges, {kind: priors})."""
     import gtsam
 
     lines = path.read_text().splitlines()
     n_vertices = sum(line.startswith("VERTEX_SE3:QUAT ") for line in lines)
     n_edges = sum(line.startswith("EDGE_SE3:QUAT ") for line in lines)
-    n_priors = sum(line.startswith("EDGE_SE3_PRIOR ") for line in lines)
+    priors = Counter(prev.split("kind=", 1)[1].split()[0] if prev.startswith("# a2s kind=") else "?"
+                     for prev, line in zip([""] + lines, lines) if line.startswith("EDGE_SE3_PRIOR "))
     try:
         graph, values = gtsam.readG2o(str(path), True)
     except (ValueError, RuntimeError) as e:
@@ -165,7 +160,7 @@ def check_g2o(path: Path) -> tuple[int, int, int]:
     if values.size() != n_vertices or graph.size() != n_edges:
         raise A2SError(f"{path}: GTSAM read {values.size()} of {n_vertices} vertices and {graph.size()} of "
                        f"{n_edges} edges, so the graph file is damaged; run a2s-register again")
-    return n_vertices, n_edges, n_priors
+    return n_vertices, n_edges, dict(priors)
 
 
 # --- shared by COLMAP and nerfstudio ----------------------------------------------------------

@@ -27,7 +27,7 @@ import gtsam
 import numpy as np
 
 from a2s_slam.config import StrictModel
-from a2s_slam.geometry import pose_from_quat_trans, rot_to_quat, rotation_angle
+from a2s_slam.geometry import pose_difference, pose_from_quat_trans, rot_to_quat
 from a2s_slam.log import log
 from a2s_slam.loop_consistency import LoopSupport, loop_support
 
@@ -174,10 +174,6 @@ def chi2_quantile(p: float, dof: int = 6) -> float:
 
 def _pose3(T: np.ndarray) -> gtsam.Pose3:
     return gtsam.Pose3(np.asarray(T, dtype=np.float64))
-
-
-def _error_rt(E: np.ndarray) -> tuple[float, float]:
-    return rotation_angle(E[:3, :3]), float(np.linalg.norm(E[:3, 3]))
 
 
 class PoseGraph:
@@ -604,11 +600,12 @@ class PoseGraph:
 
     def residuals(self, poses: dict[int, np.ndarray]) -> dict[int, tuple[float, float]]:
         """id -> (rotation error rad, translation error m) of every edge and prior at ``poses``."""
+        pairs = {i: (e.T_ij, np.linalg.inv(poses[e.i]) @ poses[e.j]) for i, e in self.edges.items()}
+        pairs |= {i: (p.T_world, poses[p.key]) for i, p in self.priors.items()}
         out = {}
-        for i, e in self.edges.items():
-            out[i] = _error_rt(np.linalg.inv(e.T_ij) @ np.linalg.inv(poses[e.i]) @ poses[e.j])
-        for i, p in self.priors.items():
-            out[i] = _error_rt(np.linalg.inv(p.T_world) @ poses[p.key])
+        for i, (T_expected, T_found) in pairs.items():
+            metres, degrees = pose_difference(T_expected, T_found)
+            out[i] = (math.radians(degrees), metres)
         return out
 
     # ---- g2o ------------------------------------------------------------------------------------

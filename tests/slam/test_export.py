@@ -29,7 +29,6 @@ from a2s_slam.export import (
     export_main,
     export_nerfstudio,
     export_tum,
-    prior_kinds,
 )
 from a2s_slam.geometry import CV_FROM_GL, pose_from_quat_trans, rot_to_quat
 from a2s_slam.graph import Edge, PoseGraph
@@ -130,8 +129,7 @@ def test_g2o_check_counts_the_priors_gtsam_skips(tmp_path):
     g.add_prior(2, g.initial[2], np.eye(6) * 10, kind="localizer")
     g.anchor(0)
     g.write_g2o(tmp_path / "g.g2o")
-    assert check_g2o(tmp_path / "g.g2o") == (3, 2, 2)
-    assert prior_kinds(tmp_path / "g.g2o") == {"localizer": 1, "anchor": 1}  # the gauge is not a localizer prior
+    assert check_g2o(tmp_path / "g.g2o") == (3, 2, {"localizer": 1, "anchor": 1})  # the gauge is no localizer prior
     assert len(PoseGraph.from_g2o(tmp_path / "g.g2o").priors) == 2  # what gtsam.readG2o leaves out
 
 
