@@ -86,7 +86,7 @@ class LocalizerConfig(StrictModel):
     # at most the map) of its views' feature maps instead of the whole map (24 x 32 at width 256): as
     # many steps, each cheaper; None = the whole map
     train_window: tuple[int, int] | None = (16, 24)
-    lr: float = 1e-3  # AdamW, one-cycle
+    lr: float = 4e-3  # AdamW, one-cycle to this peak: chosen on the 7-Scenes validation split (1e-3 until 2026-12-25)
     weight_decay: float = 1e-4
     # at the localizer's size (a feature cell is 8 px); 10 chosen on a validation split (BENCHMARKS.md)
     pnp_reprojection_px: float = 10.0

@@ -104,7 +104,7 @@ localizer:
   epochs: 20
   batch_size: 32
   train_window: [16, 24]  # coordinates model: each step trains on a random window of this many cells
-  lr: 0.001
+  lr: 0.004
   weight_decay: 0.0001
   pnp_reprojection_px: 10.0
   min_pnp_inliers: 30

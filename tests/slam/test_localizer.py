@@ -119,6 +119,8 @@ def placed(loc, frames):
 # The test itself trains at the config's 2 threads, which round differently from 1 (the seeds' spread
 # covers it). This test is the largest part of `make test`, and its training is what it tests, so it
 # keeps this budget.
+# All of the above is at the learning rate of 1e-3. Since 2026-12-25 the default is 4e-3 (better on
+# 7-Scenes by 10 cm from the image); with it this test passed at its seed 0, seeds 1-3 not re-measured.
 @pytest.mark.parametrize("model", ["absolute", "coordinates"])
 def test_tiny_localizer_beats_a_constant_prediction(tiny, model):
     walk, held, others, localizer = tiny
