@@ -120,7 +120,10 @@ def placed(loc, frames):
 # covers it). This test is the largest part of `make test`, and its training is what it tests, so it
 # keeps this budget.
 # All of the above is at the learning rate of 1e-3. Since 2026-12-25 the default is 4e-3 (better on
-# 7-Scenes by 10 cm from the image); with it this test passed at its seed 0, seeds 1-3 not re-measured.
+# 7-Scenes by 10 cm from the image). With it (2026-12-25, 1 thread, float32) seeds 1 and 2 of the
+# coordinates head: held-out 0.30 / 0.16 in translation, 0.11 / 0.07 in rotation, the depth fit 4 / 7
+# frames at 0.12 / 0.05 and 0.05 / 0.04, other days 0.42 / 0.30 in rotation; seed 0 passes here; seed 3
+# and the absolute head's seeds 1-3 not re-measured.
 @pytest.mark.parametrize("model", ["absolute", "coordinates"])
 def test_tiny_localizer_beats_a_constant_prediction(tiny, model):
     walk, held, others, localizer = tiny
