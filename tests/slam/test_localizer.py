@@ -122,10 +122,12 @@ def placed(loc, frames):
 # All of the above is at the learning rate of 1e-3. Since 2026-12-25 the default is 4e-3 (better on
 # 7-Scenes by 10 cm from the image). With it (2026-12-25, 1 thread, float32) seeds 1 and 2 of the
 # coordinates head: held-out 0.30 / 0.16 in translation, 0.11 / 0.07 in rotation, the depth fit 4 / 7
-# frames at 0.12 / 0.05 and 0.05 / 0.04, other days 0.42 / 0.30 in rotation; seed 3: 0.35 / 0.12, 5 frames
-# at 0.09 / 0.05, other days 0.40; seed 0 at 1 thread: 0.24 / 0.10, 5 frames at 0.08 / 0.02, other days
-# 0.61 (the closest margin, against 0.7). The absolute head's seeds 1-3: held-out 0.29 / 0.26, 0.43 / 0.13,
-# 0.27 / 0.12, other days 0.55 / 0.44 / 0.33 in rotation.
+# frames at 0.12 / 0.05 and 0.05 / 0.04, other days 0.42 / 0.30 in rotation; later (float32 forced on a CPU
+# with AVX-512 bf16) seed 3 0.22 / 0.10, 5 frames at 0.09 / 0.05, other days 0.43, and the absolute head's
+# seeds 1-3 held-out 0.36 / 0.30, 0.39 / 0.17, 0.26 / 0.13, other days 0.43 / 0.31 / 0.35. In bfloat16 (that
+# CPU, where auto picks it; 1 thread): seed 3 0.35 / 0.12, 5 frames at 0.09 / 0.05, other days 0.40; seed 0
+# 0.24 / 0.10, 5 frames at 0.08 / 0.02, other days 0.61 (the closest margin, against 0.7); the absolute
+# head's seeds 1-3 held-out 0.29 / 0.26, 0.43 / 0.13, 0.27 / 0.12, other days 0.55 / 0.44 / 0.33.
 @pytest.mark.parametrize("model", ["absolute", "coordinates"])
 def test_tiny_localizer_beats_a_constant_prediction(tiny, model):
     walk, held, others, localizer = tiny
